@@ -21,15 +21,16 @@ from collections.abc import Callable
 import numpy as np
 
 from fieldsense.config import Config
-from fieldsense.covariance import Gaussian
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import area_from_config, make_prior, model_from_config, prior_from_config
-from fieldsense.information import best, mi_gain
-from fieldsense.planners.greedy import GreedyPlanner
-from fieldsense.readings import observe
-from fieldsense.sensors import InfraredSensor, PointSensor
-from fieldsense.workflow import problem
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import Gaussian
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.prior import area_from_config, make_prior, model_from_config, prior_from_config
+from fieldsense.planning.information import best, mi_gain
+from fieldsense.planning.mission import problem
+from fieldsense.planning.planners.greedy import GreedyPlanner
+from fieldsense.sensing.readings import observe
+from fieldsense.sensing.sensors import InfraredSensor, PointSensor
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -91,7 +92,7 @@ def bench_fusion(repeats: int) -> None:
     rng = np.random.default_rng(1)
     truth = GridSampler.build(model, area).sample(rng, 1, 30.0)[0]
     xy = rng.uniform(0.0, 4.0, (5000, 2))
-    from fieldsense.readings import field_values
+    from fieldsense.sensing.readings import field_values
 
     sensor = PointSensor(cfg.sensor.noise_std)
     readings = observe(sensor, Poses.nadir(xy, 1.0))

@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python benchmarks/bench_scoring.py [--repeats N]``. Target (issue 4): at most
 10 s for reading the readings CSV (27,900 rows) and the truth NetCDF and scoring them with
-:func:`fieldsense.scoring.score_flight` (RMSE every ``platform.decision_period_s`` = 1 s,
+:func:`fieldsense.evaluation.scoring.score_flight` (RMSE every ``platform.decision_period_s`` = 1 s,
 i.e. 901 evaluations, the final maps and all five output files, figures included). The files
 are written first, untimed, by fieldsense's own writers. Prints each run, the median of the
 runs and PASS/FAIL, plus where the time goes in one extra run. With ``--bag`` the same
@@ -27,14 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from fieldsense.config import Config
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import area_from_config, model_from_config, sensor_from_config
+from fieldsense.evaluation.scoring import evaluate_flight, score_flight, write_score
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.prior import area_from_config, model_from_config, sensor_from_config
 from fieldsense.io.logs import read_log
 from fieldsense.io.rasters import read_field, write_fields
 from fieldsense.io.readings import ReadingsTable, write_readings
-from fieldsense.readings import observe, simulate
-from fieldsense.scoring import evaluate_flight, score_flight, write_score
+from fieldsense.sensing.readings import observe, simulate
 
 DURATION_S = 900.0
 TARGET_S = 10.0

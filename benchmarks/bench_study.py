@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from fieldsense.cli import main as cli
+from fieldsense.cli.main import main as cli
 
 
 def main() -> None:

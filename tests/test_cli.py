@@ -2,7 +2,7 @@
 
 Outputs are checked against DESIGN section 9's formats and against oracles computed here:
 RMSE recomputed from the written NetCDF, the MI reported equal to the sum of the per-node
-gains written (Krause et al.'s chain rule, see ``fieldsense.placement``), plan properties
+gains written (Krause et al.'s chain rule, see ``fieldsense.planning.placement``), plan properties
 (start, speed, region, budget). Bad input must give exit status 2, one line on standard error
 naming the file or key, and no output file.
 """
@@ -23,16 +23,17 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from fieldsense.cli import main
+from fieldsense.cli.main import main
 from fieldsense.config import Config, from_mapping, load
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import area_from_config, model_from_config, sensor_from_config
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.prior import area_from_config, model_from_config, sensor_from_config
 from fieldsense.io.rasters import write_fields
 from fieldsense.io.readings import ReadingsTable, write_readings
 from fieldsense.io.tables import read_nodes, read_waypoints, write_nodes
-from fieldsense.readings import field_values
-from fieldsense.workflow import static_candidates
+from fieldsense.planning.mission import static_candidates
+from fieldsense.sensing.readings import field_values
 
 # The tiny configuration of the brief: 2 x 2 m at 0.1 m (20 x 20 cells), a 10 s flight.
 TINY_TOML = """\
@@ -217,7 +218,7 @@ def test_place_writes_nodes_and_reports_the_mi(
     candidates = static_candidates(TINY).position[:, :2]
     for p in xy:
         assert np.min(np.linalg.norm(candidates - p, axis=1)) < 1e-12
-    # The MI reached telescopes to the sum of the per-node gains (fieldsense.placement);
+    # The MI reached telescopes to the sum of the per-node gains (fieldsense.planning.placement);
     # it is printed with 3 decimals.
     gains = np.array([float(r[header.index("mi_gain")]) for r in rows])
     assert np.all(gains > 0)

@@ -1,4 +1,4 @@
-"""Covariance models (fieldsense.covariance): contracts, conventions and spectra, with oracles.
+"""Covariance models (fieldsense.gp.covariance): contracts, conventions and spectra, with oracles.
 
 Contracts hold for every model in ``MODELS``, with and without a nugget. Conventions are
 checked against libraries that implement the same kernels independently (scikit-learn,
@@ -17,7 +17,7 @@ import pytest
 from scipy import integrate, optimize, special
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel, Matern
 
-from fieldsense.covariance import (
+from fieldsense.gp.covariance import (
     MODELS,
     CovarianceModel,
     Exponential,

@@ -1,4 +1,4 @@
-"""Random fields on the grid (fieldsense.fields): exact in distribution, with stated oracles."""
+"""Random fields on the grid (fieldsense.gp.fields): exact in distribution, with stated oracles."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy import fft as sfft
 
-from fieldsense.covariance import MODELS, CovarianceModel, Exponential, Gaussian, Spherical
-from fieldsense.fields import DENSE_LIMIT, NEGATIVE_MASS_TOL, GridSampler, Method, sample_fields
-from fieldsense.geometry import Area
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import MODELS, CovarianceModel, Exponential, Gaussian, Spherical
+from fieldsense.gp.fields import DENSE_LIMIT, NEGATIVE_MASS_TOL, GridSampler, Method, sample_fields
 
 SILL = 36.0  # degC^2: DESIGN section 9, [field] sill
 RANGE = 0.646  # m: the paper's fitted Gaussian range (DESIGN section 3)

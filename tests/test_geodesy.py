@@ -26,7 +26,7 @@ import math
 import numpy as np
 import pytest
 
-from fieldsense.geodesy import (
+from fieldsense.geometry.geodesy import (
     WGS84_A,
     GeodeticOrigin,
     ecef_to_enu,

@@ -25,9 +25,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from fieldsense.cli import main
-from fieldsense.geometry import Area, euler_to_matrix
-from fieldsense.groundtruth import (
+from fieldsense.calibration.groundtruth import (
     Camera,
     CameraPose,
     Correction,
@@ -36,6 +34,9 @@ from fieldsense.groundtruth import (
     splat,
     supersampling,
 )
+from fieldsense.cli.main import main
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import euler_to_matrix
 from fieldsense.io.geotiff import read_geotiff, write_geotiff
 from fieldsense.io.rasters import read_field
 
@@ -174,7 +175,7 @@ def test_forward_model_is_opencvs() -> None:
 
 @pytest.mark.parametrize("tilt", [(0.0, 0.0, 0.0), (0.25, -0.15, 2.0)], ids=["nadir", "tilted"])
 def test_ground_points_invert_the_forward_model(tilt: tuple[float, float, float]) -> None:
-    from fieldsense.groundtruth import ground_points
+    from fieldsense.calibration.groundtruth import ground_points
 
     pose = CameraPose([1.0, 1.0, 1.8], attitude(*tilt))
     want, hit = ground_truth_points(CAMERA, pose)
@@ -184,7 +185,7 @@ def test_ground_points_invert_the_forward_model(tilt: tuple[float, float, float]
 
 
 def test_straight_down_quaternion_puts_the_image_top_north() -> None:
-    from fieldsense.groundtruth import ground_points
+    from fieldsense.calibration.groundtruth import ground_points
 
     cam = Camera.from_hfov()
     pose = CameraPose.from_quaternion([2.0, 2.0, 1.8], [0.0, 1.0, 0.0, 0.0])
@@ -205,7 +206,7 @@ def test_straight_down_quaternion_puts_the_image_top_north() -> None:
 
 
 def test_rays_above_the_horizon_are_dropped() -> None:
-    from fieldsense.groundtruth import ground_points
+    from fieldsense.calibration.groundtruth import ground_points
 
     cam = Camera.from_hfov()
     # Optical axis horizontal toward +y, image down toward -z: rows below the centre row
@@ -333,7 +334,7 @@ def test_supersampling_leaves_no_holes_under_coarse_pixels() -> None:
 
 
 def test_splat_in_blocks_equals_splat_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    import fieldsense.groundtruth as gt
+    import fieldsense.calibration.groundtruth as gt
 
     cam = Camera.from_hfov(20, 15, 25.0, (-0.3, 0.1, 0.0, 0.0, 0.0))
     pose = CameraPose([1.0, 1.0, 3.0], attitude(0.2, 0.1, 0.5))

@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 
 from fieldsense.config import Config
-from fieldsense.covariance import Gaussian
-from fieldsense.dense import footprint_covariance
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import area_from_config, make_prior, prior_from_config, sensor_from_config
-from fieldsense.information import best, entropy_gain, mi_gain
-from fieldsense.planners.base import make_lattice
-from fieldsense.readings import Readings, observe
-from fieldsense.sensors import InfraredSensor
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import Gaussian
+from fieldsense.gp.dense import footprint_covariance
+from fieldsense.gp.prior import area_from_config, make_prior, prior_from_config, sensor_from_config
+from fieldsense.planning.information import best, entropy_gain, mi_gain
+from fieldsense.planning.lattice import make_lattice
+from fieldsense.sensing.readings import Readings, observe
+from fieldsense.sensing.sensors import InfraredSensor
 
 MODEL = Gaussian(sill=36.0, range=0.646)  # the paper's fitted model (Section V)
 SENSOR = InfraredSensor(fov_deg=20.0, noise_std=0.5)  # a wide FOV: several exclusions

@@ -24,17 +24,18 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from fieldsense.errors import InputError
-from fieldsense.geodesy import GeodeticOrigin
-from fieldsense.geodesy import geodetic_to_enu as _geodetic_to_enu
-from fieldsense.geometry import NADIR, Area
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.geodesy import GeodeticOrigin
+from fieldsense.geometry.geodesy import geodetic_to_enu as _geodetic_to_enu
+from fieldsense.geometry.poses import NADIR
 from fieldsense.io.logs import LogOptions, log_format, read_log
 from fieldsense.io.logs.align import coverage
 from fieldsense.io.readings import ReadingsTable, write_readings
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import logbuilders as lb
+from fieldsense._typing import Array
 
-Array = NDArray[np.float64]
 POSE_US = np.arange(129) * 15625  # 64 Hz for 2 s, integer microseconds
 READ_US = np.round((np.arange(62) + 0.5) * 1e6 / 31).astype(np.int64)  # 31 Hz, inside 2 s
 VALUES = 25.0 + 0.5 * np.arange(62)  # degC

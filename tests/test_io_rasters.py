@@ -9,7 +9,7 @@ import pytest
 import xarray as xr
 
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area
+from fieldsense.geometry.area import Area
 from fieldsense.io.rasters import read_field, write_fields
 
 # A small grid: 1.0 m x 0.5 m at 0.25 m gives 2 rows (y) by 4 columns (x).

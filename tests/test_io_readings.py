@@ -9,7 +9,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fieldsense.errors import InputError
-from fieldsense.geometry import NADIR, Area
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import NADIR
 from fieldsense.io.readings import FACING_ATOL, ReadingsTable, read_readings, write_readings
 
 HEADER = "t,x,y,z,value"

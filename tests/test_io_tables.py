@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from fieldsense.errors import InputError
-from fieldsense.geometry import NADIR, Area, Poses, facing_from_attitude, quaternion_to_matrix
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import NADIR, Poses, facing_from_attitude, quaternion_to_matrix
 from fieldsense.io.tables import (
     atomic_path,
     atomic_write_text,

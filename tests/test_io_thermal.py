@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 import tifffile
 
-from fieldsense.cli import main
-from fieldsense.commands.groundtruth import read_correction, write_correction
+from fieldsense.calibration.groundtruth import Camera, CameraPose, Correction, mosaic, splat
+from fieldsense.cli.groundtruth import read_correction, write_correction
+from fieldsense.cli.main import main
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area
-from fieldsense.groundtruth import Camera, CameraPose, Correction, mosaic, splat
+from fieldsense.geometry.area import Area
 from fieldsense.io.rasters import read_field
 from fieldsense.io.thermal import read_camera, read_image, read_markers, read_poses
 
@@ -371,7 +371,7 @@ def test_markers(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("frame", ["camera", "world"])
 def test_correction_toml_round_trip(tmp_path: Path, frame: str) -> None:
-    from fieldsense.geometry import euler_to_matrix
+    from fieldsense.geometry.poses import euler_to_matrix
 
     c = Correction(euler_to_matrix(0.02, -0.03, 0.5)[0], np.array([0.03, -0.02, 0.011]), frame)  # type: ignore[arg-type]
     path = tmp_path / "correction.toml"

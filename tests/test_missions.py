@@ -20,8 +20,8 @@ from pymavlink import mavwp
 
 from fieldsense.config import Config
 from fieldsense.errors import InputError
-from fieldsense.geodesy import GeodeticOrigin, geodetic_to_enu
-from fieldsense.geometry import Poses
+from fieldsense.geometry.geodesy import GeodeticOrigin, geodetic_to_enu
+from fieldsense.geometry.poses import Poses
 from fieldsense.io.missions import (
     MissionOptions,
     check_target,
@@ -31,7 +31,7 @@ from fieldsense.io.missions import (
     write_mission,
 )
 from fieldsense.io.tables import read_waypoints
-from fieldsense.workflow import plan_mission
+from fieldsense.planning.mission import plan_mission
 
 # EPFL, Lausanne (where the paper's testbed is), ground at 372 m: an arbitrary real place
 ORIGIN = GeodeticOrigin(46.5191, 6.5668, 372.0)

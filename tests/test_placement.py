@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from fieldsense.covariance import Gaussian
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import make_prior
-from fieldsense.placement import candidate_covariance, place
-from fieldsense.planners.base import lattice_points
-from fieldsense.readings import observe
-from fieldsense.sensors import InfraredSensor
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import Gaussian
+from fieldsense.gp.prior import make_prior
+from fieldsense.planning.lattice import lattice_points
+from fieldsense.planning.placement import candidate_covariance, place
+from fieldsense.sensing.readings import observe
+from fieldsense.sensing.sensors import InfraredSensor
 
 MODEL = Gaussian(sill=36.0, range=0.646)  # the paper's fitted model (Section V)
 SENSOR = InfraredSensor(noise_std=0.5)  # DESIGN section 9 defaults

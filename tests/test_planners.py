@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from fieldsense.config import Config
-from fieldsense.geometry import Poses
-from fieldsense.gp import area_from_config, prior_from_config
-from fieldsense.planners.greedy import GreedyPlanner
-from fieldsense.planners.grid import GridPlanner
-from fieldsense.workflow import plan_mission, problem
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.prior import area_from_config, prior_from_config
+from fieldsense.planning.mission import plan_mission, problem
+from fieldsense.planning.planners.greedy import GreedyPlanner
+from fieldsense.planning.planners.grid import GridPlanner
 
 # A small setting (2 x 2 m, 5 Hz) keeping the same physics as the defaults.
 SMALL = Config().with_values(

@@ -9,14 +9,15 @@ import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern
 
-from fieldsense.covariance import Gaussian, Matern32, Matern52
-from fieldsense.dense import DensePosterior
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import make_prior
-from fieldsense.readings import Readings, observe, simulate
-from fieldsense.sensors import Footprint, InfraredSensor, PointSensor
-from fieldsense.spectral import SpectralBasis, SpectralPosterior
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import Gaussian, Matern32, Matern52
+from fieldsense.gp.dense import DensePosterior
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.prior import make_prior
+from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
+from fieldsense.sensing.readings import Readings, observe, simulate
+from fieldsense.sensing.sensors import Footprint, InfraredSensor, PointSensor
 
 # The paper's field model (Section V: Gaussian, a = 0.646 m) and DESIGN section 9's sill.
 MODEL = Gaussian(sill=36.0, range=0.646)
@@ -265,7 +266,7 @@ def test_sampling_matrix_is_bilinear_interpolation() -> None:
     the quadrature weights (Eq. 3 on a gridded field)."""
     from scipy.interpolate import RegularGridInterpolator
 
-    from fieldsense.readings import field_values
+    from fieldsense.sensing.readings import field_values
 
     rng = np.random.default_rng(12)
     field = rng.normal(30.0, 6.0, AREA.shape)

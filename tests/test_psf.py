@@ -1,11 +1,11 @@
-"""Sensor PSF calibration (fieldsense.psf, ``fieldsense psf``; paper Fig. 2).
+"""Sensor PSF calibration (fieldsense.calibration.psf, ``fieldsense psf``; paper Fig. 2).
 
 Oracles: synthetic sweeps drawn from the model itself with known parameters and Gaussian
 noise (the fit must recover them within its own standard errors, and those errors must be
 calibrated: z-scores over many seeds standard normal); a physical simulation of a
 translation sweep over a small hot disc, integrated with scipy's ``dblquad`` from DESIGN
 section 4's solid-angle integral, against the closed-form narrowing stated in
-``fieldsense.psf``; and scipy quadrature for the PSF mass inside the FOV.
+``fieldsense.calibration.psf``; and scipy quadrature for the PSF mass inside the FOV.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from fieldsense.cli import main
-from fieldsense.commands import MODULES
+from fieldsense.calibration.psf import fit_psf, half_angle_holding, mass_inside
+from fieldsense.cli.common import MODULES
+from fieldsense.cli.main import main
 from fieldsense.config import Config, load
-from fieldsense.psf import fit_psf, half_angle_holding, mass_inside
 
 SIGMA = 2.5  # deg: DESIGN section 9's sigma_deg default
 CENTRE = 0.4  # deg: a mounting offset the fit must find
@@ -114,7 +114,8 @@ def test_small_source_sweep_traces_the_psf_with_the_stated_corrections() -> None
     angles = np.linspace(-12.0, 12.0, 49)
     response = BACKGROUND + AMPLITUDE * _disc_sweep(height, radius, SIGMA, angles)
     fit = fit_psf(angles, response)
-    # fieldsense.psf's docstring: cos^3 narrowing (1 + 3 s^2)^-1/2 (s in rad) and the disc's
+    # fieldsense.calibration.psf's docstring: cos^3 narrowing (1 + 3 s^2)^-1/2 (s in rad) and the
+    # disc's
     # blur sqrt(1 + rho^2 / (4 s^2)) (rho its angular radius)
     s, rho = math.radians(SIGMA), radius / height
     predicted = (1 + 3 * s * s) ** -0.5 * math.sqrt(1 + rho * rho / (4 * s * s))
@@ -170,7 +171,7 @@ def _write_sweep(path: Path, columns: dict[str, object]) -> None:
 
 
 def test_command_is_registered() -> None:
-    assert "fieldsense.commands.psf" in MODULES
+    assert "fieldsense.cli.psf" in MODULES
 
 
 def test_command_writes_sigma_and_keeps_the_other_sensor_keys(

@@ -2,7 +2,7 @@
 
 The flight: a field drawn with GridSampler from the configured model, static nodes placed and
 a fixed-grid path planned by :func:`fieldsense.workflow.plan_mission` on a small setting,
-readings simulated with :func:`fieldsense.readings.simulate`. Oracles:
+readings simulated with :func:`fieldsense.sensing.readings.simulate`. Oracles:
 
 - the RMSE and grid-RMS std at a time equal those of ONE posterior conditioned in a single
   batch on every reading taken by then (no incremental updates, no fast evaluation path:
@@ -24,13 +24,8 @@ import xarray as xr
 
 from fieldsense.config import Config
 from fieldsense.errors import InputError
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Poses
-from fieldsense.gp import area_from_config, model_from_config, prior_from_config
-from fieldsense.io.readings import ReadingsTable
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings, simulate
-from fieldsense.scoring import (
+from fieldsense.evaluation.metrics import rmse
+from fieldsense.evaluation.scoring import (
     FILES,
     FlightScore,
     evaluate_flight,
@@ -38,7 +33,13 @@ from fieldsense.scoring import (
     score_flight,
     with_node_poses,
 )
-from fieldsense.workflow import plan_mission, rmse, static_readings
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.prior import area_from_config, model_from_config, prior_from_config
+from fieldsense.io.readings import ReadingsTable
+from fieldsense.planning.mission import plan_mission, static_readings
+from fieldsense.sensing.readings import Readings, simulate
 
 # 2 x 2 m at 0.1 m, 5 Hz for 20 s, 3 static nodes: the default physics, a small problem
 SMALL = Config().with_values(

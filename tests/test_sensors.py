@@ -1,4 +1,4 @@
-"""Sensor models (fieldsense.sensors): footprints against Eqs. 1-3 from their definition.
+"""Sensor models (fieldsense.sensing.sensors): footprints against Eqs. 1-3 from their definition.
 
 The oracles are built here, independently of the code under test: the ray-to-ground
 intersection, the frame around the facing direction, and the direction-space and
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy import integrate, optimize
 
-from fieldsense.geometry import Poses, euler_to_matrix, facing_from_attitude
-from fieldsense.sensors import Footprint, InfraredSensor, PointSensor
+from fieldsense.geometry.poses import Poses, euler_to_matrix, facing_from_attitude
+from fieldsense.sensing.sensors import Footprint, InfraredSensor, PointSensor
 
 HEIGHT = 1.8  # m: the paper's flight height (DESIGN section 1, [platform] height)
 FOV = 10.0  # deg: Phidgets 1045 field of view (DESIGN section 1, [sensor] fov_deg)

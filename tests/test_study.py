@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from fieldsense.cli import main
+from fieldsense.cli.main import main
 from fieldsense.config import load
-from fieldsense.gp import area_from_config
-from fieldsense.study import _filtered, _generic, config_text, prepare, run_fields, run_noise
-from fieldsense.study_runner import CHUNK
+from fieldsense.gp.prior import area_from_config
+from fieldsense.study.cells import _filtered, _generic, config_text, prepare, run_fields, run_noise
+from fieldsense.study.runner import CHUNK
 
 # A small study with the paper's physics: 2 x 2 m, 10 s of flight at 5 Hz, 0 and 3 nodes.
 SMALL = """
@@ -139,7 +139,7 @@ def _start_study(tmp_path: Path, name: str, parts: int) -> tuple[Path, Path, sub
     cmd = [
         sys.executable,
         "-m",
-        "fieldsense.cli",
+        "fieldsense",
         "simulate",
         str(big),
         "--out",
@@ -276,7 +276,7 @@ def test_a_part_that_cannot_be_written_stops_the_study_keeping_the_rest(
     exit 1 and one line; the parts written before it are kept and reused."""
     import errno
 
-    from fieldsense import study_runner
+    from fieldsense.study import runner as study_runner
 
     real = study_runner._atomic_bytes
     calls = {"n": 0}

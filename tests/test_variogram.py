@@ -1,10 +1,10 @@
-"""Empirical variograms and model fits (fieldsense.variogram, ``fieldsense variogram``).
+"""Empirical variograms and model fits (fieldsense.calibration.variogram, ``fieldsense variogram``).
 
 Oracles: GSTools 1.7's ``vario_estimate`` (its own Cython pair loop) for the estimator;
 a brute-force pair enumeration with ``scipy.spatial.distance.pdist`` for the default,
 lattice-aligned bins; GSTools' ``CovModel.fit_variogram`` (``scipy.optimize.curve_fit``) for
 the weighted least-squares fits; exact model variograms, which every fit must recover; and
-fields drawn from a known model with ``fieldsense.fields.GridSampler`` (exact in
+fields drawn from a known model with ``fieldsense.gp.fields.GridSampler`` (exact in
 distribution), whose range the fit must recover up to DESIGN section 3's finite-domain bias.
 """
 
@@ -20,14 +20,7 @@ import pytest
 import xarray as xr
 from scipy.spatial import distance
 
-from fieldsense.cli import main
-from fieldsense.commands import MODULES
-from fieldsense.config import load
-from fieldsense.covariance import MODELS, Gaussian, make_model
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Area
-from fieldsense.io.rasters import write_fields
-from fieldsense.variogram import (
+from fieldsense.calibration.variogram import (
     EDGE_TOL,
     Variogram,
     best_fit,
@@ -36,6 +29,13 @@ from fieldsense.variogram import (
     fit_model,
     fit_models,
 )
+from fieldsense.cli.common import MODULES
+from fieldsense.cli.main import main
+from fieldsense.config import load
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import MODELS, Gaussian, make_model
+from fieldsense.gp.fields import GridSampler
+from fieldsense.io.rasters import write_fields
 
 SILL, RANGE, MEAN = 36.0, 0.646, 30.0  # DESIGN section 9 defaults: the paper's Gaussian model
 PAPER = Gaussian(sill=SILL, range=RANGE)
@@ -276,7 +276,7 @@ def _write_fields(
 
 
 def test_command_is_registered() -> None:
-    assert "fieldsense.commands.variogram" in MODULES
+    assert "fieldsense.cli.variogram" in MODULES
 
 
 def test_command_writes_the_best_fit_as_the_field_table(

@@ -4,12 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
-from fieldsense.geometry import Area
-
-Array = NDArray[np.float64]
+from fieldsense.geometry.area import Area
 
 
 def _pyplot() -> Any:

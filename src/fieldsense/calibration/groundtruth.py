@@ -50,9 +50,9 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fieldsense.geometry import Area
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
 
-Array = NDArray[np.float64]
 Frame = Literal["camera", "world"]
 
 A320 = (320, 240, 25.0)
@@ -163,7 +163,7 @@ class CameraPose:
     @classmethod
     def from_quaternion(cls, position: ArrayLike, q: ArrayLike) -> CameraPose:
         """From ``qw, qx, qy, qz`` (normalised here)."""
-        from fieldsense.geometry import quaternion_to_matrix
+        from fieldsense.geometry.poses import quaternion_to_matrix
 
         return cls(np.asarray(position, dtype=float), quaternion_to_matrix(q)[0])
 

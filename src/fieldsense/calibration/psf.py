@@ -47,10 +47,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy import integrate, optimize
 
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
 
 DETECTION = 5.0
 """A peak must have ``|amplitude| >= DETECTION`` standard errors to count as found."""

@@ -24,7 +24,7 @@ count is ``sum S / 2`` and the sum of squared differences ``sum (A - C)``, so
 padded grid per field plus three inverse ones in all: 10 fields of 80 x 80 take a few ms.
 The lag of a bin is the mean distance of its pairs (not the bin centre); fits use it.
 
-Fits. Each model of :data:`fieldsense.covariance.MODELS` is fitted as
+Fits. Each model of :data:`fieldsense.gp.covariance.MODELS` is fitted as
 ``gamma(d) = nugget + sill (1 - rho(d / range))`` by weighted least squares on the
 non-empty bins with weights ``N_k`` (pair counts), minimising
 ``sum_k N_k (gamma_model(lag_k) - gamma_k)^2`` under bounds with
@@ -49,10 +49,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import fft as sfft
 from scipy import optimize
 
-from fieldsense.covariance import MODELS, CovarianceModel, make_model
-from fieldsense.geometry import Area
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import MODELS, CovarianceModel, make_model
 
 DEFAULT_BINS = 20
 """Equal-width lag bins from 0 to the maximum lag when none are given (fewer on coarse
@@ -123,10 +122,10 @@ class Fit:
     Attributes
     ----------
     model
-        Model name, a key of :data:`fieldsense.covariance.MODELS`.
+        Model name, a key of :data:`fieldsense.gp.covariance.MODELS`.
     sill, range, nugget
         Fitted parameters: sill and nugget in field unit^2, range in metres (the convention
-        of :mod:`fieldsense.covariance`).
+        of :mod:`fieldsense.gp.covariance`).
     residual
         Weighted RMS residual ``sqrt(sum N_k r_k^2 / sum N_k)``, field unit^2.
     at_bound
@@ -142,7 +141,7 @@ class Fit:
     at_bound: tuple[str, ...] = ()
 
     def covariance(self) -> CovarianceModel:
-        """The fitted :class:`~fieldsense.covariance.CovarianceModel`."""
+        """The fitted :class:`~fieldsense.gp.covariance.CovarianceModel`."""
         return make_model(self.model, self.sill, self.range, self.nugget)
 
     def semivariance(self, d: ArrayLike) -> Array:
@@ -309,7 +308,7 @@ def fit_model(variogram: Variogram, name: str) -> Fit:
     variogram
         The empirical semivariogram; empty bins are ignored.
     name
-        A key of :data:`fieldsense.covariance.MODELS`.
+        A key of :data:`fieldsense.gp.covariance.MODELS`.
 
     Returns
     -------

@@ -13,10 +13,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 MODULES = (
-    "fieldsense.commands.simulate",
-    "fieldsense.commands.groundtruth",
-    "fieldsense.commands.variogram",
-    "fieldsense.commands.psf",
+    "fieldsense.cli.simulate",
+    "fieldsense.cli.groundtruth",
+    "fieldsense.cli.variogram",
+    "fieldsense.cli.psf",
 )
 
 

@@ -13,25 +13,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
-from fieldsense import __version__
+from fieldsense._version import __version__
 from fieldsense.config import Config, render
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area
-from fieldsense.gp import area_from_config, prior_from_config, sensor_from_config
-from fieldsense.posterior import Estimate, Posterior
-from fieldsense.readings import Readings
-from fieldsense.sensors import Footprint
-from fieldsense.workflow import rmse
+from fieldsense.evaluation.metrics import rmse
+from fieldsense.gp.fusion import condition_in_chunks, extent, observations
+from fieldsense.gp.posterior import Estimate
+from fieldsense.gp.prior import area_from_config, prior_from_config
 
 if TYPE_CHECKING:
     from fieldsense.io.logs import LogOptions
     from fieldsense.io.readings import ReadingsTable
 
-Array = NDArray[np.float64]
-
-CHUNK = 2000
+from fieldsense._typing import Array
 
 
 @dataclass(frozen=True)
@@ -60,32 +55,6 @@ class EstimateResult:
         return out
 
 
-def observations(table: ReadingsTable, cfg: Config, where: str) -> Readings:
-    """The readings of ``table`` as functionals of the field, with the configured sensor."""
-    sensor = sensor_from_config(cfg)
-    try:
-        fp = sensor.footprint(table.poses())
-    except ValueError as exc:
-        raise InputError(f"{where}: {exc}") from None
-    return Readings(fp, np.full(len(fp), sensor.noise_std**2), table.value)
-
-
-def extent(parts: list[Footprint], area: Area) -> tuple[Array, Array]:
-    """Corners (m) of the area grown to every footprint node with weight."""
-    pts = np.concatenate([p.points[p.weights > 0] for p in parts] + [np.zeros((0, 2))])
-    lower, upper = np.zeros(2), np.asarray(area.size, dtype=float)
-    if len(pts):
-        lower, upper = np.minimum(pts.min(axis=0), lower), np.maximum(pts.max(axis=0), upper)
-    return lower - 1e-6, upper + 1e-6
-
-
-def condition_in_chunks(post: Posterior, obs: Readings) -> Posterior:
-    """``post`` conditioned on ``obs`` in order, :data:`CHUNK` readings per update."""
-    for k in range(0, len(obs), CHUNK):
-        post = post.condition(obs[k : k + CHUNK])
-    return post
-
-
 def read_inputs(
     cfg: Config,
     readings: Path,
@@ -94,10 +63,10 @@ def read_inputs(
     log: LogOptions | None,
 ) -> tuple[ReadingsTable, list[str], Array | None]:
     """The readings (static poses from ``nodes`` when given), their report, and the truth."""
+    from fieldsense.evaluation.scoring import with_node_poses
     from fieldsense.io.logs import read_log
     from fieldsense.io.rasters import read_field
     from fieldsense.io.tables import read_nodes
-    from fieldsense.scoring import with_node_poses
 
     area = area_from_config(cfg)
     table, report = read_log(readings, log, area=area)
@@ -120,8 +89,11 @@ def score_from_files(
     log: LogOptions | None = None,
     start: float | None = None,
 ) -> list[str]:
-    """``estimate --out DIR/``: score a flight over time (see :mod:`fieldsense.scoring`)."""
-    from fieldsense.scoring import score_flight
+    """``estimate --out DIR/``: score a flight over time.
+
+    See :mod:`fieldsense.evaluation.scoring`.
+    """
+    from fieldsense.evaluation.scoring import score_flight
 
     table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log)
     assert truth_values is not None
@@ -151,7 +123,7 @@ def estimate_from_files(
 
     area = area_from_config(cfg)
     table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log)
-    obs = observations(table, cfg, str(readings))
+    obs = observations(table.poses(), table.value, cfg, str(readings))
     lower, upper = extent([obs.footprint], area)
     order = np.argsort(table.t, kind="stable")
     post = condition_in_chunks(prior_from_config(cfg, lower, upper), obs[order])

@@ -8,7 +8,8 @@ Two modes (DESIGN sections 8-10)::
         [--camera camera.toml] --out correction.toml [--frame camera|world] [--ransac PX]
 
 The first projects every image named in ``poses.csv`` onto the ground and mosaics them on the
-``[area]`` grid (:mod:`fieldsense.groundtruth`); it writes ``truth`` (degC) and ``count``
+``[area]`` grid (:mod:`fieldsense.calibration.groundtruth`); it writes ``truth`` (degC) and
+``count``
 (pixels, units ``1``). Every image file directly in DIR must have a pose, and every pose an
 image. The second solves PnP for the calibration image (its logged pose is its row in
 ``poses.csv``, chosen with ``--image`` when there are several) and writes the correction that
@@ -30,8 +31,8 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-    from fieldsense.geometry import Area
-    from fieldsense.groundtruth import Camera, CameraPose, Correction, Frame, Splat
+    from fieldsense.calibration.groundtruth import Camera, CameraPose, Correction, Frame, Splat
+    from fieldsense.geometry.area import Area
     from fieldsense.io.thermal import PoseTable
 
 EPILOG = "Units: metres, seconds, degC. `fieldsense config` prints every key with its unit."
@@ -128,8 +129,8 @@ def _options(
 
 def _mosaic(args: argparse.Namespace) -> int:
     from fieldsense import config
-    from fieldsense.gp import area_from_config
-    from fieldsense.groundtruth import MAX_SUPERSAMPLE, mosaic
+    from fieldsense.calibration.groundtruth import MAX_SUPERSAMPLE, mosaic
+    from fieldsense.gp.prior import area_from_config
     from fieldsense.io.thermal import read_camera, read_poses
 
     if args.supersample is not None and not 1 <= args.supersample <= MAX_SUPERSAMPLE:
@@ -187,7 +188,7 @@ def _splats(
     table: PoseTable,
     poses: list[CameraPose],
 ) -> Iterator[Splat]:
-    from fieldsense.groundtruth import splat
+    from fieldsense.calibration.groundtruth import splat
     from fieldsense.io.thermal import read_image
 
     n = len(files)
@@ -207,7 +208,7 @@ def _splats(
 
 def _write(args: argparse.Namespace, area: Area, cfg: Any, truth: Any, count: Any, n: int) -> None:
     """NetCDF (and GeoTIFF) together: both are renamed into place only if both succeed."""
-    from fieldsense import __version__
+    from fieldsense._version import __version__
     from fieldsense.config import render
     from fieldsense.io.geotiff import write_geotiff
     from fieldsense.io.rasters import write_fields
@@ -231,7 +232,7 @@ def _write(args: argparse.Namespace, area: Area, cfg: Any, truth: Any, count: An
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from fieldsense.groundtruth import Correction, solve_pnp
+    from fieldsense.calibration.groundtruth import Correction, solve_pnp
     from fieldsense.io.thermal import read_camera, read_markers, read_poses
 
     camera = read_camera(args.camera)
@@ -287,7 +288,7 @@ def write_correction(path: Path, correction: Correction, notes: dict[str, float 
     ``notes`` go to an informative ``[calibration]`` table that :func:`read_correction` skips.
     Numbers are written with ``repr``, so they read back exactly.
     """
-    from fieldsense.groundtruth import CameraPose
+    from fieldsense.calibration.groundtruth import CameraPose
     from fieldsense.io.tables import atomic_write_text
 
     q = CameraPose(correction.translation, correction.rotation).quaternion()
@@ -311,8 +312,8 @@ def read_correction(path: Path) -> Correction:
     """Read ``correction.toml`` (see :func:`write_correction`); the quaternion is normalised."""
     import numpy as np
 
-    from fieldsense.geometry import quaternion_to_matrix
-    from fieldsense.groundtruth import Correction
+    from fieldsense.calibration.groundtruth import Correction
+    from fieldsense.geometry.poses import quaternion_to_matrix
     from fieldsense.io.thermal import read_toml
 
     name = str(path)

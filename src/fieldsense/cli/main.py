@@ -13,8 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fieldsense import __version__
-from fieldsense.commands import MODULES, add_config_argument
+from fieldsense._version import __version__
+from fieldsense.cli.common import MODULES, add_config_argument
 from fieldsense.errors import InputError
 
 if TYPE_CHECKING:
@@ -242,7 +242,7 @@ def _load(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 def _place(args: argparse.Namespace) -> int:
     from fieldsense.io.tables import write_nodes
-    from fieldsense.workflow import place_static, static_candidates
+    from fieldsense.planning.mission import place_static, static_candidates
 
     cfg = _load(args)
     count = cfg.static.count if args.count is None else args.count
@@ -262,10 +262,10 @@ def _place(args: argparse.Namespace) -> int:
 def _plan(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fieldsense.gp import area_from_config
+    from fieldsense.gp.prior import area_from_config
     from fieldsense.io.missions import MissionOptions, check_target, parse_origin, write_mission
     from fieldsense.io.tables import read_nodes
-    from fieldsense.workflow import plan_mission
+    from fieldsense.planning.mission import plan_mission
 
     cfg = _load(args)
     origin = parse_origin(args.origin) if args.origin else None
@@ -295,7 +295,7 @@ def _plan(args: argparse.Namespace) -> int:
 def _estimate(args: argparse.Namespace) -> int:
     import os
 
-    from fieldsense.estimate import estimate_from_files, score_from_files
+    from fieldsense.cli.estimate import estimate_from_files, score_from_files
 
     cfg = _load(args)
     out = Path(args.out)

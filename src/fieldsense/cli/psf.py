@@ -6,7 +6,8 @@ optionally ``background`` (the reading at the same pose without the source, same
 which is then subtracted instead of fitting a constant. Extra columns are ignored; an empty
 or non-numeric cell is refused (CSV rules of :mod:`fieldsense.io.tables`).
 
-The Gaussian PSF is fitted by :func:`fieldsense.psf.fit_psf` and written as a ``[sensor]``
+The Gaussian PSF is fitted by :func:`fieldsense.calibration.psf.fit_psf` and written as a
+``[sensor]``
 table: ``sigma_deg`` from the fit, every other key from ``--config`` (or the defaults),
 so the datasheet ``fov_deg`` is kept; a comment block reports the fit with standard errors
 and the PSF mass inside the FOV.
@@ -19,14 +20,14 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.commands import write_with_plot
+from fieldsense.cli.common import write_with_plot
 from fieldsense.config import toml_value
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
+    from fieldsense.calibration.psf import PsfFit
     from fieldsense.config import SensorConfig
-    from fieldsense.psf import PsfFit
 
 NAME = "psf"
 HELP = "fit the sensor's Gaussian PSF (sigma_s) to a sweep over a small heat source"
@@ -36,7 +37,7 @@ MASS = 0.95
 
 def add_parser(subparsers: Any) -> None:
     """Add the ``psf`` subcommand to an ``argparse`` subparsers object."""
-    from fieldsense.cli import EPILOG
+    from fieldsense.cli.main import EPILOG
 
     p = subparsers.add_parser(NAME, help=HELP, description=HELP, epilog=EPILOG)
     p.add_argument(
@@ -63,8 +64,8 @@ def add_parser(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``fieldsense psf``; returns the exit status (0)."""
     from fieldsense import config
+    from fieldsense.calibration.psf import fit_psf
     from fieldsense.errors import InputError
-    from fieldsense.psf import fit_psf
 
     cfg = config.load(args.config)
     angle, response, background = read_sweep(args.sweep)

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fieldsense.commands import add_config_argument
+from fieldsense.cli.common import add_config_argument
 from fieldsense.errors import InputError
 
 HELP = "run a Monte-Carlo study: static counts x planners x runs, RMSE over time (Fig. 8)"
@@ -38,7 +38,7 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study and write its outputs."""
     from fieldsense import config
-    from fieldsense.study_report import (
+    from fieldsense.study.report import (
         claims,
         collect,
         summary_rows,
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         write_figures,
         write_results,
     )
-    from fieldsense.study_runner import StudyInterruptedError, print_progress, run_tasks
+    from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
 
     cfg = config.load(args.config)
     if args.runs is not None:

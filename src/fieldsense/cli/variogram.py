@@ -1,8 +1,8 @@
 """``fieldsense variogram FIELD... --out model.toml [--plot v.png]`` (paper Fig. 7).
 
 Reads gridded fields (NetCDF, DESIGN section 9; NaN cells are no data), pools their
-empirical semivariogram (:func:`fieldsense.variogram.empirical_variogram`), fits every
-covariance model by weighted least squares (:func:`fieldsense.variogram.fit_models`) and
+empirical semivariogram (:func:`fieldsense.calibration.variogram.empirical_variogram`), fits every
+covariance model by weighted least squares (:func:`fieldsense.calibration.variogram.fit_models`) and
 writes the best as the ``[field]`` table the other commands read, with ``mean`` the pooled
 mean of the fields and ``estimate_mean = true``; a comment block above it lists every
 model's fit and residual. The fields must share one regular grid (the first file's).
@@ -15,13 +15,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.commands import write_with_plot
+from fieldsense.cli.common import write_with_plot
 
 if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-    from fieldsense.variogram import Fit, Variogram
+    from fieldsense.calibration.variogram import Fit, Variogram
 
 NAME = "variogram"
 HELP = "fit covariance models to the pooled empirical variogram of fields; write [field]"
@@ -29,8 +29,8 @@ HELP = "fit covariance models to the pooled empirical variogram of fields; write
 
 def add_parser(subparsers: Any) -> None:
     """Add the ``variogram`` subcommand to an ``argparse`` subparsers object."""
-    from fieldsense.cli import EPILOG
-    from fieldsense.variogram import DEFAULT_BINS
+    from fieldsense.calibration.variogram import DEFAULT_BINS
+    from fieldsense.cli.main import EPILOG
 
     p = subparsers.add_parser(NAME, help=HELP, description=HELP, epilog=EPILOG)
     p.add_argument(
@@ -62,8 +62,8 @@ def add_parser(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``fieldsense variogram``; returns the exit status (0)."""
+    from fieldsense.calibration.variogram import best_fit, empirical_variogram, fit_models
     from fieldsense.errors import InputError
-    from fieldsense.variogram import best_fit, empirical_variogram, fit_models
 
     paths: list[Path] = list(args.fields)
     if not paths:

@@ -21,7 +21,7 @@ import numpy as np
 from fieldsense.io.tables import atomic_path
 
 if TYPE_CHECKING:
-    from fieldsense.scoring import FlightScore
+    from fieldsense.evaluation.scoring import FlightScore
 
 DPI = 110
 

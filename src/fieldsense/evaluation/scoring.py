@@ -11,7 +11,7 @@ and writes there
 ``rmse.csv``
     ``t_s, rmse_degC, mean_std_degC, mobile_readings`` at the evaluation times.
 ``rmse.png``, ``trajectory.png``, ``maps.png``
-    the figures of :mod:`fieldsense.scoring_plots`.
+    the figures of :mod:`fieldsense.evaluation.plots`.
 
 Definitions and decisions
 -------------------------
@@ -29,10 +29,10 @@ Definitions and decisions
   left out of the RMSE and of ``mean_std``, and are NaN in ``error``.
 - **mean_std** is the posterior std averaged over the scored cells in the quadratic sense,
   ``sqrt(mean over cells std^2)`` (degC), ``std`` including the mean level's uncertainty as
-  in :meth:`~fieldsense.posterior.Posterior.predict`. It is the RMSE the posterior expects
+  in :meth:`~fieldsense.gp.posterior.Posterior.predict`. It is the RMSE the posterior expects
   of itself (``E[RMSE^2]`` equals it squared when the model is right), so it is the band of
   ``rmse.png``: one flight has no run-to-run spread, unlike Figs. 8-9.
-- **static_std** is :meth:`~fieldsense.posterior.Posterior.prior_std` after the static
+- **static_std** is :meth:`~fieldsense.gp.posterior.Posterior.prior_std` after the static
   readings only (mean treated as known, Eq. 5): the "posterior variance of the static
   network" over which Figs. 11-12 draw the trajectory (as a std, degC).
 - **Efficiency**: the readings between two evaluation times are one incremental
@@ -53,17 +53,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fieldsense._typing import Array
 from fieldsense.config import Config
 from fieldsense.errors import InputError
-from fieldsense.estimate import condition_in_chunks, extent, observations
-from fieldsense.geometry import Area, Poses
-from fieldsense.gp import area_from_config, prior_from_config
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.fusion import condition_in_chunks, extent, observations
+from fieldsense.gp.posterior import Estimate, Posterior
+from fieldsense.gp.prior import area_from_config, prior_from_config
+from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.io.readings import ReadingsTable
-from fieldsense.posterior import Estimate, Posterior
-from fieldsense.readings import Readings
-from fieldsense.spectral import SpectralBasis, SpectralPosterior
+from fieldsense.sensing.readings import Readings
 
-Array = NDArray[np.float64]
 PriorFactory = Callable[[Array, Array], Posterior]
 """``prior(lower, upper) -> Posterior``: the prior over the rectangle of corners (m)."""
 
@@ -224,7 +225,8 @@ def evaluate_flight(
     if len(readings) == 0:
         raise InputError(f"{where}: no readings to score")
     static, mobile = _split(readings)
-    obs_s, obs_m = observations(static, cfg, where), observations(mobile, cfg, where)
+    obs_s = observations(static.poses(), static.value, cfg, where)
+    obs_m = observations(mobile.poses(), mobile.value, cfg, where)
     lower, upper = extent([obs_s.footprint, obs_m.footprint], area)
     make = prior or (lambda lo, hi: prior_from_config(cfg, lo, hi))
     post = condition_in_chunks(make(lower, upper), obs_s)
@@ -286,7 +288,7 @@ def write_score(
     Each file is written atomically; ``attrs`` are added to the NetCDF's global attributes.
     Returns the paths written.
     """
-    from fieldsense import scoring_plots
+    from fieldsense.evaluation import plots as scoring_plots
     from fieldsense.io.tables import number_text, write_csv
 
     folder = Path(out_dir)
@@ -311,7 +313,7 @@ def _write_netcdf(path: Path, cfg: Config, score: FlightScore, attrs: Mapping[st
     """``estimate.nc``: maps on ``(y, x)``, series on ``time``; conventions of io.rasters."""
     import xarray as xr
 
-    from fieldsense import __version__
+    from fieldsense._version import __version__
     from fieldsense.config import render
     from fieldsense.io.tables import atomic_path
 

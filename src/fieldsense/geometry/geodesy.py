@@ -37,9 +37,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
 
 WGS84_A = 6378137.0
 """Semi-major axis a (m), NIMA TR8350.2 Table 3.1."""

@@ -39,11 +39,11 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy import integrate, special
 from scipy.spatial import distance
 
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
 
 
 @dataclass(frozen=True)

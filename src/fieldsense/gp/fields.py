@@ -38,14 +38,12 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy import fft as sfft
 from scipy import linalg
 
-from fieldsense.covariance import CovarianceModel
-from fieldsense.geometry import Area
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import CovarianceModel
 
 NEGATIVE_MASS_TOL = 1e-7
 """Accepted ``sum(max(-lam, 0)) / sum(lam)`` of an embedding; bounds entry errors by it x sill."""
@@ -86,7 +84,7 @@ class GridSampler:
 
     Examples
     --------
-    >>> from fieldsense.covariance import Gaussian
+    >>> from fieldsense.gp.covariance import Gaussian
     >>> sampler = GridSampler.build(Gaussian(sill=36.0, range=0.646), Area())
     >>> sampler.method, sampler.embedding_shape
     ('circulant', (160, 160))

@@ -3,11 +3,11 @@
 ``posterior = prior.condition(readings)`` returns a new posterior; nothing is mutated.
 Two solvers implement the same interface:
 
-* :class:`~fieldsense.dense.DensePosterior` evaluates Eqs. 4-7 from the kernel at the
+* :class:`~fieldsense.gp.dense.DensePosterior` evaluates Eqs. 4-7 from the kernel at the
   readings' quadrature nodes and keeps a Cholesky factor of the readings' covariance,
   extended block by block. Exact; ``O(n^2)`` memory for ``n`` readings. For small problems
   and as the oracle of the fast solver.
-* :class:`~fieldsense.spectral.SpectralPosterior` works in a reduced-rank basis whose
+* :class:`~fieldsense.gp.spectral.SpectralPosterior` works in a reduced-rank basis whose
   kernel error is measured and bounded (default 1e-6 of the sill); ``O(M^2)`` per reading
   whatever ``n``, and separable grid maps. The default for smooth kernels.
 
@@ -35,12 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fieldsense.covariance import CovarianceModel
-from fieldsense.geometry import Area
-from fieldsense.readings import Readings
-from fieldsense.sensors import Footprint
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import CovarianceModel
+from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.sensors import Footprint
 
 
 @dataclass(frozen=True)
@@ -178,7 +177,7 @@ class Posterior(ABC):
     ) -> float:
         """Posterior variance (Eq. 5, with the mean's share) averaged over ``cells`` of the
         grid (all by default), degC^2. ``gram`` is the spectral solver's precomputed
-        :meth:`~fieldsense.spectral.SpectralBasis.gram`; other solvers ignore it."""
+        :meth:`~fieldsense.gp.spectral.SpectralBasis.gram`; other solvers ignore it."""
         _, k1, var = self._grid_terms(area)
         _, level_std = self.level() if self.summary.has_values else (self.mean, 0.0)
         if level_std > 0:

@@ -12,12 +12,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fieldsense.config import Config, ConfigError
-from fieldsense.covariance import CovarianceModel, make_model
-from fieldsense.dense import DensePosterior
-from fieldsense.geometry import Area
-from fieldsense.posterior import Posterior
-from fieldsense.sensors import InfraredSensor, PointSensor, Sensor
-from fieldsense.spectral import SpectralBasis, SpectralPosterior
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import CovarianceModel, make_model
+from fieldsense.gp.dense import DensePosterior
+from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
+from fieldsense.sensing.sensors import InfraredSensor, PointSensor, Sensor
 
 
 def model_from_config(cfg: Config) -> CovarianceModel:

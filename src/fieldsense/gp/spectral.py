@@ -28,13 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
 
-from fieldsense.covariance import CovarianceModel
-from fieldsense.geometry import Area
-from fieldsense.posterior import Posterior, Summary
-from fieldsense.readings import Readings
-from fieldsense.sensors import Footprint
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.gp.covariance import CovarianceModel
+from fieldsense.gp.posterior import Posterior, Summary
+from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.sensors import Footprint
 
 
 @dataclass(frozen=True)

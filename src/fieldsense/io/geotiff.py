@@ -15,14 +15,13 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-import fieldsense
+from fieldsense._typing import Array
+from fieldsense._version import __version__
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area
+from fieldsense.geometry.area import Area
 from fieldsense.io.tables import PathLike, atomic_path
-
-Array = NDArray[np.float64]
 
 
 def write_geotiff(
@@ -82,7 +81,7 @@ def write_geotiff(
             dst.write(a, i)
             dst.set_band_description(i, var)
             dst.update_tags(i, units=units.get(var, "degC"))
-        dst.update_tags(fieldsense_version=fieldsense.__version__, **dict(tags or {}))
+        dst.update_tags(fieldsense_version=__version__, **dict(tags or {}))
 
 
 def read_geotiff(path: PathLike) -> tuple[dict[str, Array], Array, Array]:

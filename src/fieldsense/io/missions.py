@@ -22,9 +22,10 @@ with (or the one named):
     The local ``t,x,y,z`` table of :func:`fieldsense.io.tables.write_waypoints` (no origin
     needed).
 
-The geodetic formats need a :class:`~fieldsense.geodesy.GeodeticOrigin`, the WGS 84 position
+The geodetic formats need a :class:`~fieldsense.geometry.geodesy.GeodeticOrigin`, the WGS 84
+position
 of the local frame's ``(0, 0, 0)`` (the area's corner, on the ground); positions are
-converted exactly by :mod:`fieldsense.geodesy` and written with every digit, so that they
+converted exactly by :mod:`fieldsense.geometry.geodesy` and written with every digit, so that they
 convert back to the local frame within rounding (below 1e-8 m). An autopilot stores mission
 positions as integers of 1e-7 degree (MAVLink ``MISSION_ITEM_INT``), about 1.1 cm, which is
 what it can fly to anyway.
@@ -77,10 +78,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from fieldsense.errors import InputError
-from fieldsense.geodesy import GeodeticOrigin, enu_to_geodetic
+from fieldsense.geometry.geodesy import GeodeticOrigin, enu_to_geodetic
 from fieldsense.io.tables import PathLike, atomic_write_text, write_waypoints
 
 __all__ = [
@@ -95,7 +96,7 @@ __all__ = [
     "write_mission",
 ]
 
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
 
 FORMATS = {".plan": "plan", ".waypoints": "waypoints", ".txt": "waypoints"}
 FORMATS |= {".geojson": "geojson", ".csv": "csv"}

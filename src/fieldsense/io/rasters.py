@@ -18,17 +18,18 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-import fieldsense
+from fieldsense._version import __version__
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area
+from fieldsense.geometry.area import Area
 from fieldsense.io.tables import PathLike, atomic_path
 
 if TYPE_CHECKING:
     import xarray as xr
 
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+
 COORD_TOL = 1e-6
 """Largest difference (m) between a file's coordinates and the area's cell centres."""
 DEFAULT_NAMES = ("truth", "mean")
@@ -117,7 +118,7 @@ def _dataset(
 
 
 def _attrs(name: str, attrs: Mapping[str, Any]) -> dict[str, str | int | float]:
-    out: dict[str, str | int | float] = {"fieldsense_version": fieldsense.__version__}
+    out: dict[str, str | int | float] = {"fieldsense_version": __version__}
     for key, value in attrs.items():
         if isinstance(value, bool | np.bool_) or not isinstance(
             value, str | int | float | np.integer | np.floating

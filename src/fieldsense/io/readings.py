@@ -27,7 +27,7 @@ Dropped and counted in the :class:`ReadingsReport`:
   (the whole area, not the flight region: static nodes and take-off or landing legs may lie
   outside the flight region and still see the field).
 
-Attitudes are :mod:`fieldsense.geometry`'s: Z-Y-X angles of the body (x forward, y left, z up)
+Attitudes are :mod:`fieldsense.geometry.poses`'s: Z-Y-X angles of the body (x forward, y left, z up)
 in the world (x east, y north, z up). Angles from a north-east-down autopilot log (PX4,
 ArduPilot) are not in this frame: roll is the same, pitch changes sign and yaw becomes
 ``pi/2 - yaw``; log readers must convert before writing this table.
@@ -40,8 +40,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fieldsense._typing import Array
 from fieldsense.errors import InputError
-from fieldsense.geometry import NADIR, Area, Poses
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import NADIR, Poses
 from fieldsense.io.tables import (
     CsvTable,
     PathLike,
@@ -54,8 +56,6 @@ from fieldsense.io.tables import (
     refuse_time_decrease,
     write_csv,
 )
-
-Array = NDArray[np.float64]
 
 REQUIRED = ("t", "x", "y", "z", "value")
 FACING_ATOL = 1e-12

@@ -18,7 +18,7 @@ Rules shared with :mod:`fieldsense.io.readings`
   is refused with its line and column. In these two tables an empty or NaN cell is refused
   too (a planned pose or a node without a position is an error, not something to drop).
 - Attitude is all of ``qw,qx,qy,qz``, all of ``roll,pitch,yaw``, or neither: a partial set,
-  or both sets at once, is refused. Angles are :mod:`fieldsense.geometry`'s Z-Y-X angles of
+  or both sets at once, is refused. Angles are :mod:`fieldsense.geometry.poses`'s Z-Y-X angles of
   the body frame (x forward, y left, z up) in the world frame (x east, y north, z up); roll
   or pitch beyond pi in magnitude is refused as probably degrees. The facing is the body's
   down axis rotated by the attitude; a zero quaternion is refused.
@@ -43,17 +43,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fieldsense._typing import Array
 from fieldsense.errors import InputError
-from fieldsense.geometry import (
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import (
     NADIR,
-    Area,
     Poses,
     euler_to_matrix,
     facing_from_attitude,
     quaternion_to_matrix,
 )
 
-Array = NDArray[np.float64]
 PathLike = str | os.PathLike[str]
 
 QUATERNION = ("qw", "qx", "qy", "qz")

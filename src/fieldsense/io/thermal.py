@@ -27,7 +27,7 @@ Images
 markers.csv
     ``marker`` (id), ``x, y, z`` (m, motion-capture frame), ``u, v`` (px in the calibration
     image): one row per heated marker. (``correction.toml`` is read and written by
-    :mod:`fieldsense.commands.groundtruth`.)
+    :mod:`fieldsense.cli.groundtruth`.)
 """
 
 from __future__ import annotations
@@ -42,9 +42,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fieldsense._typing import Array
+from fieldsense.calibration.groundtruth import A320, Camera, CameraPose
 from fieldsense.errors import InputError
-from fieldsense.geometry import euler_to_matrix, quaternion_to_matrix
-from fieldsense.groundtruth import A320, Camera, CameraPose
+from fieldsense.geometry.poses import euler_to_matrix, quaternion_to_matrix
 from fieldsense.io.tables import (
     EULER,
     QUATERNION,
@@ -53,8 +54,6 @@ from fieldsense.io.tables import (
     attitude_kind,
     read_csv,
 )
-
-Array = NDArray[np.float64]
 
 IMAGE_SUFFIXES = (".npy", ".tif", ".tiff", ".csv", ".fff", ".seq", ".jpg", ".jpeg")
 DISTORTION = ("k1", "k2", "p1", "p2", "k3")

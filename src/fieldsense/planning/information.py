@@ -25,10 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.gp.posterior import Posterior
+from fieldsense.sensing.readings import Readings
 
 LOG_2PI_E = math.log(2 * math.pi * math.e)
 

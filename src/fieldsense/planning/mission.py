@@ -9,20 +9,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
+from fieldsense._typing import Array
 from fieldsense.config import Config
-from fieldsense.geometry import Poses
-from fieldsense.gp import area_from_config, prior_from_config, sensor_from_config
-from fieldsense.placement import Placement, place
-from fieldsense.planners.base import Plan, Planner, Problem, lattice_points, make_lattice
-from fieldsense.planners.greedy import GreedyPlanner
-from fieldsense.planners.grid import GridPlanner
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings, observe
-
-Array = NDArray[np.float64]
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.prior import area_from_config, prior_from_config, sensor_from_config
+from fieldsense.planning.lattice import lattice_points, make_lattice
+from fieldsense.planning.placement import Placement, place
+from fieldsense.planning.planners.base import Plan, Planner, Problem
+from fieldsense.planning.planners.greedy import GreedyPlanner
+from fieldsense.planning.planners.grid import GridPlanner
+from fieldsense.sensing.readings import Readings, observe
 
 PLANNERS: dict[str, Callable[[], Planner]] = {
     "grid": GridPlanner,
@@ -93,12 +90,3 @@ def plan_mission(cfg: Config, planner: str, nodes: Poses | None = None) -> Missi
     plan = make_planner(planner).plan(prob)
     times, mobile = plan.readings(prob.sensor, prob.rate)
     return Mission(placement, static, plan, times, mobile)
-
-
-def rmse(estimate: Array, truth: Array) -> float:
-    """Root-mean-square error over the grid's cells where the truth is known (degC).
-
-    Cells whose truth is NaN (a mosaic no image covered) are left out.
-    """
-    known = np.isfinite(truth)
-    return float(np.sqrt(np.mean((estimate[known] - truth[known]) ** 2)))

@@ -30,12 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_triangular
 
-from fieldsense.geometry import Poses
-from fieldsense.information import TIE_NATS
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.posterior import Posterior
+from fieldsense.planning.information import TIE_NATS
+from fieldsense.sensing.readings import Readings
 
 
 @dataclass(frozen=True)
@@ -79,7 +78,8 @@ def place(
 ) -> Placement:
     """Choose ``count`` of the candidate ``poses`` (whose readings are ``candidates``).
 
-    Gains within :data:`~fieldsense.information.TIE_NATS` of the best are ties, broken to the
+    Gains within :data:`~fieldsense.planning.information.TIE_NATS` of the best are ties, broken
+    to the
     lowest candidate index (candidates are ordered row by row from the lowest y, then x):
     the rule of the planners, and one that rounding noise cannot flip on a symmetric
     lattice.

@@ -14,10 +14,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
 
-from fieldsense.geometry import Area, Poses
-from fieldsense.sensors import Footprint, Sensor
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.sensing.sensors import Footprint, Sensor
 
 
 @dataclass(frozen=True)

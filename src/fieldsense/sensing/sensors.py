@@ -26,9 +26,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from fieldsense.geometry import Poses
-
-Array = NDArray[np.float64]
+from fieldsense._typing import Array
+from fieldsense.geometry.poses import Poses
 
 
 @dataclass(frozen=True)

@@ -27,18 +27,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
+from fieldsense._typing import Array
 from fieldsense.config import Config, from_mapping, render
-from fieldsense.fields import GridSampler
-from fieldsense.geometry import Area
-from fieldsense.gp import area_from_config, model_from_config, prior_from_config
-from fieldsense.placement import Placement
-from fieldsense.planners.base import Plan
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings, sampling_matrix
-from fieldsense.spectral import Gain, SpectralPosterior
-from fieldsense.workflow import make_planner, place_static, problem, static_readings
-
-Array = NDArray[np.float64]
+from fieldsense.geometry.area import Area
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.prior import area_from_config, model_from_config, prior_from_config
+from fieldsense.gp.spectral import Gain, SpectralPosterior
+from fieldsense.planning.mission import make_planner, place_static, problem, static_readings
+from fieldsense.planning.placement import Placement
+from fieldsense.planning.planners.base import Plan
+from fieldsense.sensing.readings import Readings, sampling_matrix
 
 PLANNER_INDEX = {"grid": 0, "entropy": 1, "mi": 2}
 STUDY_SEEDS = (

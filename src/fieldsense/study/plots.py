@@ -5,13 +5,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import numpy as np
-from numpy.typing import NDArray
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.viz import _extent, _pyplot
 
-from fieldsense.geometry import Area
-from fieldsense.plots import _extent, _pyplot
-
-Array = NDArray[np.float64]
 COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green"}
 LABELS = {"grid": "fixed grid", "entropy": "greedy max. entropy", "mi": "greedy MI"}
 

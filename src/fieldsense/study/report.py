@@ -24,15 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from fieldsense import __version__
+from fieldsense._typing import Array
+from fieldsense._version import __version__
 from fieldsense.config import Config, render
 from fieldsense.io.tables import atomic_path
-from fieldsense.study import STUDY_SEEDS, config_text, run_fields, steps_of
-from fieldsense.study_runner import Store, tasks_of
+from fieldsense.study.cells import STUDY_SEEDS, config_text, run_fields, steps_of
+from fieldsense.study.runner import Store, tasks_of
 
-Array = NDArray[np.float64]
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
@@ -221,8 +220,8 @@ def _claim(n: int, static: int | None, numbers: str, holds: bool) -> dict[str, A
 
 def write_figures(out: Path, cfg: Config, res: Results) -> list[Path]:
     """Fig. 8 (RMSE over time), trajectories over the static network's std, final maps."""
-    from fieldsense.gp import area_from_config
-    from fieldsense.study_plots import final_maps_figure, rmse_figure, trajectories_figure
+    from fieldsense.gp.prior import area_from_config
+    from fieldsense.study.plots import final_maps_figure, rmse_figure, trajectories_figure
 
     area = area_from_config(cfg)
     paths = [out / "rmse.png"]

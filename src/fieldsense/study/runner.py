@@ -26,8 +26,8 @@ import numpy as np
 
 from fieldsense.config import Config
 from fieldsense.errors import InputError
-from fieldsense.gp import area_from_config
-from fieldsense.study import cell_config, config_text, prepare, simulate_chunk
+from fieldsense.gp.prior import area_from_config
+from fieldsense.study.cells import cell_config, config_text, prepare, simulate_chunk
 
 CHUNK = 25
 _BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")

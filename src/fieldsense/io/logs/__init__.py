@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area
+from fieldsense.geometry.area import Area
 from fieldsense.io.logs.align import LogReport, LogStreams, assemble, refuse_empty
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.readings import ReadingsTable

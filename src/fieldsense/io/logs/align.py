@@ -38,12 +38,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
+from fieldsense._typing import Array
 from fieldsense.errors import InputError
-from fieldsense.geometry import Area, facing_from_attitude
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import facing_from_attitude
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.readings import ReadingsTable
 
-Array = NDArray[np.float64]
 Ticks = NDArray[np.int64]
 
 T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

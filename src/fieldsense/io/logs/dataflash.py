@@ -35,12 +35,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fieldsense._typing import Array
 from fieldsense.errors import InputError
-from fieldsense.geodesy import GeodeticOrigin, geodetic_to_enu
+from fieldsense.geometry.geodesy import GeodeticOrigin, geodetic_to_enu
 from fieldsense.io.logs.align import LogStreams, Stream, euler_ned_frd_to_enu_flu, ned_to_enu
 from fieldsense.io.logs.options import LogOptions
 
-Array = NDArray[np.float64]
 Records = dict[str, Array]
 
 US_PER_S = 1_000_000

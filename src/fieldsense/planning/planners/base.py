@@ -12,16 +12,15 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from fieldsense._typing import Array
 from fieldsense.config import PlannerConfig, PlatformConfig
-from fieldsense.geometry import NADIR, Area, Poses
-from fieldsense.information import Lattice
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings, observe
-from fieldsense.sensors import Sensor
-
-Array = NDArray[np.float64]
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import NADIR, Poses
+from fieldsense.gp.posterior import Posterior
+from fieldsense.planning.information import Lattice
+from fieldsense.sensing.readings import Readings, observe
+from fieldsense.sensing.sensors import Sensor
 
 
 @dataclass(frozen=True)
@@ -103,20 +102,3 @@ class Planner(Protocol):
     def plan(self, problem: Problem) -> Plan:
         """The path for ``problem``."""
         ...
-
-
-def lattice_points(area: Area, spacing: float) -> Array:
-    """Cell-centred lattice ``(m, 2)`` (m) over the whole area, row by row from the lowest y."""
-    nx = max(1, round(area.size[0] / spacing))
-    ny = max(1, round(area.size[1] / spacing))
-    xs = (np.arange(nx) + 0.5) * area.size[0] / nx
-    ys = (np.arange(ny) + 0.5) * area.size[1] / ny
-    xx, yy = np.meshgrid(xs, ys)
-    return np.column_stack([xx.ravel(), yy.ravel()])
-
-
-def make_lattice(area: Area, sensor: Sensor, height: float, spacing: float) -> Lattice:
-    """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice."""
-    pts = lattice_points(area, spacing)
-    readings = observe(sensor, Poses.nadir(pts, height))
-    return Lattice(readings, readings.footprint.centres(), sensor.footprint_radius(height))

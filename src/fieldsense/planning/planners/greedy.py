@@ -7,7 +7,7 @@ keeps those inside the flight region, scores the reading it would take at each, 
 straight to the best; the readings taken along the way (at the sensor rate) condition the
 posterior before the next decision. A candidate is scored by one reading at its position:
 ``H(y | A)`` for maximum entropy and ``H(y | A) - H(y | A u S_y)`` for mutual information
-(:mod:`fieldsense.information`). Ties go to the first candidate in that order. If no
+(:mod:`fieldsense.planning.information`). Ties go to the first candidate in that order. If no
 candidate lies inside the region (a disk larger than the region), candidates are moved to
 their nearest point in it, which keeps the speed limit (projection onto a convex set does
 not increase distances).
@@ -20,11 +20,12 @@ from typing import Literal
 
 import numpy as np
 
-from fieldsense.geometry import Poses
-from fieldsense.information import best, entropy_gain, mi_gain
-from fieldsense.planners.base import Array, Plan, Problem
-from fieldsense.posterior import Posterior
-from fieldsense.readings import Readings, observe
+from fieldsense._typing import Array
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.posterior import Posterior
+from fieldsense.planning.information import best, entropy_gain, mi_gain
+from fieldsense.planning.planners.base import Plan, Problem
+from fieldsense.sensing.readings import Readings, observe
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fieldsense.planners.base import Array, Plan, Problem
+from fieldsense._typing import Array
+from fieldsense.planning.planners.base import Plan, Problem
 
 _MAX_LINES = 200
 

@@ -1,0 +1,1 @@
+"""The ``fieldsense`` command: the parser (``main``) and one module per subcommand."""

@@ -1,0 +1,29 @@
+"""The candidate lattice: evenly spaced poses over the area, shared by placement and MI."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldsense._typing import Array
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.planning.information import Lattice
+from fieldsense.sensing.readings import observe
+from fieldsense.sensing.sensors import Sensor
+
+
+def lattice_points(area: Area, spacing: float) -> Array:
+    """Cell-centred lattice ``(m, 2)`` (m) over the whole area, row by row from the lowest y."""
+    nx = max(1, round(area.size[0] / spacing))
+    ny = max(1, round(area.size[1] / spacing))
+    xs = (np.arange(nx) + 0.5) * area.size[0] / nx
+    ys = (np.arange(ny) + 0.5) * area.size[1] / ny
+    xx, yy = np.meshgrid(xs, ys)
+    return np.column_stack([xx.ravel(), yy.ravel()])
+
+
+def make_lattice(area: Area, sensor: Sensor, height: float, spacing: float) -> Lattice:
+    """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice."""
+    pts = lattice_points(area, spacing)
+    readings = observe(sensor, Poses.nadir(pts, height))
+    return Lattice(readings, readings.footprint.centres(), sensor.footprint_radius(height))
