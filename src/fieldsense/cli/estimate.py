@@ -8,13 +8,15 @@ past the border is modelled, not clipped.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fieldsense._version import __version__
+from fieldsense.cli.common import add_log_options, command, load_config, log_options
 from fieldsense.config import Config, render
 from fieldsense.errors import InputError
 from fieldsense.evaluation.metrics import rmse
@@ -145,3 +147,72 @@ def estimate_from_files(
         attrs["rmse_degC"] = score
     write_fields(out, area, variables, attrs=attrs)
     return EstimateResult(est, report, type(post).__name__, score, out)
+
+
+HELP = "fuse readings into mean and std maps (NetCDF)"
+
+
+def add_parser(sub: Any) -> None:
+    """Register the subcommand."""
+    c = command(sub, "estimate", HELP)
+    _options(c)
+    c.set_defaults(func=run)
+
+
+def _options(c: argparse.ArgumentParser) -> None:
+    c.add_argument(
+        "--readings",
+        type=Path,
+        required=True,
+        help="readings CSV: t (s), x, y, z (m), value (degC), optional attitude, node; or a "
+        "flight log: ROS 1/2 bag, PX4 ULog (.ulg), ArduPilot DataFlash (.bin)",
+    )
+    c.add_argument(
+        "--nodes", type=Path, help="static nodes CSV: poses for readings whose `node` is set"
+    )
+    c.add_argument("--truth", type=Path, help="truth field (NetCDF) to score against (RMSE)")
+    c.add_argument(
+        "--out",
+        required=True,
+        help="output NetCDF with mean and std; or a folder (ending in / or "
+        "existing) to score the flight over time against --truth: "
+        "estimate.nc, rmse.csv and figures",
+    )
+    c.add_argument(
+        "--start",
+        type=float,
+        metavar="S",
+        help="scoring: time (s) of the first evaluation (default: the first mobile reading)",
+    )
+    add_log_options(c)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Estimate (or score) from the files named on the command line."""
+    import os
+
+    from fieldsense.cli.estimate import estimate_from_files, score_from_files
+
+    cfg = load_config(args)
+    out = Path(args.out)
+    if args.out.endswith(("/", os.sep)) or out.is_dir():
+        if args.truth is None:
+            raise InputError(f"--truth: scoring into the folder {out} needs the truth field")
+        lines = score_from_files(
+            cfg,
+            args.readings,
+            out,
+            truth=args.truth,
+            nodes=args.nodes,
+            log=log_options(args),
+            start=args.start,
+        )
+    else:
+        if args.start is not None:
+            raise InputError("--start: only for scoring into a folder (--out DIR/)")
+        lines = estimate_from_files(
+            cfg, args.readings, out, nodes=args.nodes, truth=args.truth, log=log_options(args)
+        ).lines()
+    for line in lines:
+        print(line)
+    return 0

@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from fieldsense.cli.common import EPILOG
 from fieldsense.errors import InputError
 
 if TYPE_CHECKING:
@@ -35,7 +36,6 @@ if TYPE_CHECKING:
     from fieldsense.geometry.area import Area
     from fieldsense.io.thermal import PoseTable
 
-EPILOG = "Units: metres, seconds, degC. `fieldsense config` prints every key with its unit."
 MOSAIC_ONLY = ("images", "geotiff", "correction", "supersample")
 CALIBRATE_ONLY = ("markers", "image", "frame", "ransac")
 

@@ -20,7 +20,7 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.cli.common import write_with_plot
+from fieldsense.cli.common import EPILOG, write_with_plot
 from fieldsense.config import toml_value
 
 if TYPE_CHECKING:
@@ -37,7 +37,6 @@ MASS = 0.95
 
 def add_parser(subparsers: Any) -> None:
     """Add the ``psf`` subcommand to an ``argparse`` subparsers object."""
-    from fieldsense.cli.main import EPILOG
 
     p = subparsers.add_parser(NAME, help=HELP, description=HELP, epilog=EPILOG)
     p.add_argument(

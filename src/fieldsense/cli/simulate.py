@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fieldsense.cli.common import add_config_argument
+from fieldsense.cli.common import EPILOG, add_config_argument
 from fieldsense.errors import InputError
 
 HELP = "run a Monte-Carlo study: static counts x planners x runs, RMSE over time (Fig. 8)"
@@ -21,7 +21,7 @@ def add_parser(sub: Any) -> None:
         help=HELP,
         description=HELP + ". Results, summary, claims "
         "and figures go to --out; an interrupted study resumes where it stopped.",
-        epilog="Units: metres, seconds, degC.",
+        epilog=EPILOG,
     )
     add_config_argument(c)
     c.add_argument("--out", type=Path, required=True, help="output folder")

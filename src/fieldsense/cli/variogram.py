@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.cli.common import write_with_plot
+from fieldsense.cli.common import EPILOG, write_with_plot
 
 if TYPE_CHECKING:
     import numpy as np
@@ -30,7 +30,6 @@ HELP = "fit covariance models to the pooled empirical variogram of fields; write
 def add_parser(subparsers: Any) -> None:
     """Add the ``variogram`` subcommand to an ``argparse`` subparsers object."""
     from fieldsense.calibration.variogram import DEFAULT_BINS
-    from fieldsense.cli.main import EPILOG
 
     p = subparsers.add_parser(NAME, help=HELP, description=HELP, epilog=EPILOG)
     p.add_argument(
