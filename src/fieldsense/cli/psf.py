@@ -153,40 +153,34 @@ def plot_psf(
 
     ``name`` is the intended file name: its suffix picks the format (default PNG).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     from fieldsense.errors import InputError
+    from fieldsense.viz import figure
 
     fmt = (name or path).suffix.lstrip(".").lower() or "png"
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
-    try:
-        if fmt not in fig.canvas.get_supported_filetypes():
-            raise InputError(f"{name or path}: unknown figure format {fmt!r} (use .png)")
-        ax.plot(angle, response, "o", ms=3.5, color="0.25", label="sweep")
-        lo, hi = float(np.min(angle)), float(np.max(angle))
-        t = np.linspace(lo, hi, 600)
-        ax.plot(
-            t,
-            fit.profile(t),
-            color="tab:blue",
-            lw=2,
-            label=f"Gaussian fit: σ_s = {fit.sigma_deg:.3g} ± {fit.sigma_se:.2g}°",
+    fig, ax = figure(figsize=(6.4, 4.4))
+    if fmt not in fig.canvas.get_supported_filetypes():
+        raise InputError(f"{name or path}: unknown figure format {fmt!r} (use .png)")
+    ax.plot(angle, response, "o", ms=3.5, color="0.25", label="sweep")
+    lo, hi = float(np.min(angle)), float(np.max(angle))
+    t = np.linspace(lo, hi, 600)
+    ax.plot(
+        t,
+        fit.profile(t),
+        color="tab:blue",
+        lw=2,
+        label=f"Gaussian fit: σ_s = {fit.sigma_deg:.3g} ± {fit.sigma_se:.2g}°",
+    )
+    for k, side in enumerate((-1.0, 1.0)):
+        ax.axvline(
+            fit.centre_deg + side * theta_s,
+            color="red",
+            lw=1.2,
+            label=f"datasheet FOV (θ_s = {theta_s:g}°)" if k == 0 else None,
         )
-        for k, side in enumerate((-1.0, 1.0)):
-            ax.axvline(
-                fit.centre_deg + side * theta_s,
-                color="red",
-                lw=1.2,
-                label=f"datasheet FOV (θ_s = {theta_s:g}°)" if k == 0 else None,
-            )
-        ax.set_xlabel("angle between sensor axis and heat source (°)")
-        ax.set_ylabel("response − background" if subtracted else "response (°C or normalised)")
-        ax.set_title("sensor point-spread function")
-        ax.legend(fontsize=8)
-        fig.savefig(path, format=fmt, dpi=110)
-    finally:
-        plt.close(fig)
+    ax.set_xlabel("angle between sensor axis and heat source (°)")
+    ax.set_ylabel("response − background" if subtracted else "response (°C or normalised)")
+    ax.set_title("sensor point-spread function")
+    ax.legend(fontsize=8)
+    fig.savefig(path, format=fmt, dpi=110)

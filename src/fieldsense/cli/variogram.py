@@ -201,40 +201,34 @@ def plot_variogram(
 
     ``name`` is the intended file name: its suffix picks the format (default PNG).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     from fieldsense.errors import InputError
+    from fieldsense.viz import figure
 
     fmt = (name or path).suffix.lstrip(".").lower() or "png"
     keep = vario.nonempty()
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
-    try:
-        if fmt not in fig.canvas.get_supported_filetypes():
-            raise InputError(f"{name or path}: unknown figure format {fmt!r} (use .png)")
-        counts = vario.counts[keep]
-        size = 12 + 100 * counts / counts.max()
-        ax.scatter(vario.lags[keep], vario.gamma[keep], s=size, color="0.2", label="empirical")
-        d = np.linspace(0.0, float(vario.edges[-1]), 400)
-        for f in fits:
-            is_best = f is best
-            ax.plot(
-                d,
-                f.semivariance(d),
-                lw=2.4 if is_best else 1.0,
-                ls="-" if is_best else "--",
-                zorder=3 if is_best else 2,
-                label=f"{f.model}: a = {f.range:.3g} m" + (" (best)" if is_best else ""),
-            )
-        ax.set_xlabel("lag distance (m)")
-        ax.set_ylabel("semivariance (°C²)")
-        ax.set_xlim(0.0, float(vario.edges[-1]))
-        ax.set_ylim(bottom=0.0)
-        ax.set_title(f"variogram of {vario.n_fields} fields (marker area ∝ pairs)")
-        ax.legend(fontsize=8)
-        fig.savefig(path, format=fmt, dpi=110)
-    finally:
-        plt.close(fig)
+    fig, ax = figure(figsize=(6.4, 4.4))
+    if fmt not in fig.canvas.get_supported_filetypes():
+        raise InputError(f"{name or path}: unknown figure format {fmt!r} (use .png)")
+    counts = vario.counts[keep]
+    size = 12 + 100 * counts / counts.max()
+    ax.scatter(vario.lags[keep], vario.gamma[keep], s=size, color="0.2", label="empirical")
+    d = np.linspace(0.0, float(vario.edges[-1]), 400)
+    for f in fits:
+        is_best = f is best
+        ax.plot(
+            d,
+            f.semivariance(d),
+            lw=2.4 if is_best else 1.0,
+            ls="-" if is_best else "--",
+            zorder=3 if is_best else 2,
+            label=f"{f.model}: a = {f.range:.3g} m" + (" (best)" if is_best else ""),
+        )
+    ax.set_xlabel("lag distance (m)")
+    ax.set_ylabel("semivariance (°C²)")
+    ax.set_xlim(0.0, float(vario.edges[-1]))
+    ax.set_ylim(bottom=0.0)
+    ax.set_title(f"variogram of {vario.n_fields} fields (marker area ∝ pairs)")
+    ax.legend(fontsize=8)
+    fig.savefig(path, format=fmt, dpi=110)

@@ -18,30 +18,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fieldsense.io.tables import atomic_path
+from fieldsense.viz import figure, save
 
 if TYPE_CHECKING:
-    from fieldsense.evaluation.scoring import FlightScore
+    from fieldsense.evaluation.flight import FlightScore
 
 DPI = 110
-
-
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> None:
-    plt = _pyplot()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=DPI)
-    finally:
-        plt.close(fig)
 
 
 def _map_axes(ax: Any, score: FlightScore, title: str) -> list[float]:
@@ -54,8 +36,7 @@ def _map_axes(ax: Any, score: FlightScore, title: str) -> list[float]:
 
 def rmse_figure(path: Path, score: FlightScore) -> None:
     """RMSE (degC) over time (s) with the ``rmse +/- mean_std`` band."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+    fig, ax = figure(figsize=(6.4, 4.0))
     t, r, s = score.t, score.rmse, score.mean_std
     ax.fill_between(
         t,
@@ -73,13 +54,12 @@ def rmse_figure(path: Path, score: FlightScore) -> None:
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     ax.legend()
-    _save(fig, path)
+    save(fig, path, dpi=DPI)
 
 
 def trajectory_figure(path: Path, score: FlightScore) -> None:
     """The mobile path over the static network's posterior std, static nodes marked."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.6, 4.8), constrained_layout=True)
+    fig, ax = figure(figsize=(5.6, 4.8))
     extent = _map_axes(ax, score, "Trajectory over the static network's posterior std")
     im = ax.imshow(score.static_std, origin="lower", extent=extent, cmap="viridis")
     fig.colorbar(im, ax=ax, label="posterior std, static nodes only (°C)", shrink=0.85)
@@ -94,13 +74,12 @@ def trajectory_figure(path: Path, score: FlightScore) -> None:
         ax.legend(loc="lower right", fontsize=8)
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
-    _save(fig, path)
+    save(fig, path, dpi=DPI)
 
 
 def maps_figure(path: Path, score: FlightScore) -> None:
     """Final estimate, truth and error (degC) side by side, with colour bars."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.6), constrained_layout=True)
+    fig, axes = figure(1, 3, figsize=(15.0, 4.6))
     est, truth, err = score.estimate.mean, score.truth, score.error
     lo = float(min(np.min(est), np.nanmin(truth)))
     hi = float(max(np.max(est), np.nanmax(truth)))
@@ -115,4 +94,4 @@ def maps_figure(path: Path, score: FlightScore) -> None:
         extent = _map_axes(ax, score, title)
         im = ax.imshow(values, origin="lower", extent=extent, cmap=cmap, vmin=vmin, vmax=vmax)
         fig.colorbar(im, ax=ax, label=label, shrink=0.85)
-    _save(fig, path)
+    save(fig, path, dpi=DPI)

@@ -46,7 +46,6 @@ Definitions and decisions
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -56,10 +55,11 @@ from numpy.typing import ArrayLike, NDArray
 from fieldsense._typing import Array
 from fieldsense.config import Config
 from fieldsense.errors import InputError
+from fieldsense.evaluation.flight import FlightScore
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.fusion import condition_in_chunks, extent, observations
-from fieldsense.gp.posterior import Estimate, Posterior
+from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import area_from_config, prior_from_config
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.io.readings import ReadingsTable
@@ -68,72 +68,9 @@ from fieldsense.sensing.readings import Readings
 PriorFactory = Callable[[Array, Array], Posterior]
 """``prior(lower, upper) -> Posterior``: the prior over the rectangle of corners (m)."""
 
-"""Largest batch of readings conditioned on at once."""
 TIME_TOL = 1e-9
 """s: a reading at most this much after an evaluation time counts as taken by then."""
 FILES = ("estimate.nc", "rmse.csv", "rmse.png", "trajectory.png", "maps.png")
-
-
-@dataclass(frozen=True)
-class FlightScore:
-    """The estimate of one flight over time, against the truth.
-
-    Attributes
-    ----------
-    area
-        The area whose grid the maps are on.
-    t
-        ``(k,)`` evaluation times, seconds since ``start``.
-    rmse, mean_std
-        ``(k,)`` RMSE of the posterior mean and grid-RMS posterior std (degC).
-    mobile_readings
-        ``(k,)`` mobile readings conditioned on by each time.
-    estimate
-        Final posterior maps (all readings).
-    truth
-        ``(ny, nx)`` ground truth (degC).
-    static_std
-        ``(ny, nx)`` posterior std after the static readings only, mean known (degC).
-    path
-        ``(m, 3)`` mobile reading positions in time order (m).
-    nodes
-        ``(s, 3)`` static node positions (m), one per id, ids in ``node_ids``.
-    start
-        The flight's start in the readings' clock (s).
-    solver
-        Name of the posterior's class.
-    """
-
-    area: Area
-    t: Array
-    rmse: Array
-    mean_std: Array
-    mobile_readings: NDArray[np.int_]
-    estimate: Estimate
-    truth: Array
-    static_std: Array
-    path: Array
-    nodes: Array
-    node_ids: tuple[str, ...] = ()
-    start: float = 0.0
-    solver: str = ""
-    static_readings: int = 0
-
-    @property
-    def error(self) -> Array:
-        """``(ny, nx)`` final ``mean - truth`` (degC)."""
-        return self.estimate.mean - self.truth
-
-    def lines(self) -> list[str]:
-        """Human-readable report lines."""
-        return [
-            f"solver: {self.solver}",
-            f"readings: {self.static_readings} static from {len(self.node_ids)} nodes, "
-            f"{len(self.path)} mobile over {self.t[-1]:.1f} s",
-            f"RMSE against truth: {self.rmse[0]:.3f} degC at t = {self.t[0]:g} s, "
-            f"{self.rmse[-1]:.3f} degC at the end (t = {self.t[-1]:.1f} s)",
-            f"grid-RMS posterior std at the end: {self.mean_std[-1]:.3f} degC",
-        ]
 
 
 def with_node_poses(

@@ -21,6 +21,7 @@ from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
 
 CHUNK = 2000
+"""Largest batch of readings conditioned on at once."""
 
 
 def observations(poses: Poses, values: Array, cfg: Config, where: str) -> Readings:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
-from fieldsense.viz import _extent, _pyplot
+from fieldsense.viz import area_extent, figure, save
 
 COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green"}
 LABELS = {"grid": "fixed grid", "entropy": "greedy max. entropy", "mi": "greedy MI"}
@@ -17,13 +17,11 @@ def rmse_figure(
     path: Path, statics: Sequence[int], planners: Sequence[str], steps: Array, rmse: Array
 ) -> None:
     """RMSE over time, mean over runs with a +-1 std band; one panel per static count."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(
+    fig, axes = figure(
         1,
         len(statics),
         figsize=(4.6 * len(statics), 3.8),
         sharey=True,
-        constrained_layout=True,
         squeeze=False,
     )
     for i, c in enumerate(statics):
@@ -40,20 +38,16 @@ def rmse_figure(
     axes[0, 0].set_ylabel("RMSE of the estimate (°C)")
     axes[0, 0].legend()
     fig.suptitle(f"RMSE over {rmse.shape[2]} runs: mean ± 1 std (static nodes placed before t = 0)")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save(fig, path, dpi=120)
 
 
 def trajectories_figure(
     path: Path, area: Area, static_std: Array, nodes: Array, paths: Mapping[str, Array], count: int
 ) -> None:
     """Each planner's path over the static network's posterior std, nodes marked."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(
-        1, len(paths), figsize=(4.4 * len(paths), 4.0), constrained_layout=True, squeeze=False
-    )
+    fig, axes = figure(1, len(paths), figsize=(4.4 * len(paths), 4.0), squeeze=False)
     for ax, (name, xyz) in zip(axes[0], paths.items(), strict=True):
-        im = ax.imshow(static_std, origin="lower", extent=_extent(area), cmap="viridis")
+        im = ax.imshow(static_std, origin="lower", extent=area_extent(area), cmap="viridis")
         ax.plot(xyz[:, 0], xyz[:, 1], color="white", lw=1.0)
         ax.plot(xyz[0, 0], xyz[0, 1], "o", color="white", ms=5, label="start")
         if len(nodes):
@@ -64,8 +58,7 @@ def trajectories_figure(
         ax.legend(loc="lower right", fontsize=7)
         fig.colorbar(im, ax=ax, shrink=0.85, label="posterior std, static nodes only (°C)")
     fig.suptitle(f"Planned paths with {count} static nodes")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save(fig, path, dpi=120)
 
 
 def final_maps_figure(
@@ -78,18 +71,16 @@ def final_maps_figure(
     planners: Sequence[str],
 ) -> None:
     """Run 0: the true field next to each planner's final estimate, for every static count."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(
+    fig, axes = figure(
         len(statics),
         len(planners) + 1,
         figsize=(3.8 * (len(planners) + 1), 3.4 * len(statics)),
-        constrained_layout=True,
         squeeze=False,
     )
     lo, hi = float(truth.min()), float(truth.max())
     for i, c in enumerate(statics):
         im = axes[i, 0].imshow(
-            truth, origin="lower", extent=_extent(area), vmin=lo, vmax=hi, cmap="inferno"
+            truth, origin="lower", extent=area_extent(area), vmin=lo, vmax=hi, cmap="inferno"
         )
         axes[i, 0].set_title(f"truth (run 0); {c} static nodes")
         for j, p in enumerate(planners):
@@ -97,7 +88,7 @@ def final_maps_figure(
             ax.imshow(
                 finals[(c, p)],
                 origin="lower",
-                extent=_extent(area),
+                extent=area_extent(area),
                 vmin=lo,
                 vmax=hi,
                 cmap="inferno",
@@ -108,5 +99,4 @@ def final_maps_figure(
             ax.set_ylabel("y (m)")
         fig.colorbar(im, ax=axes[i, -1], shrink=0.85, label="temperature (°C)")
     fig.suptitle("Final estimates of run 0")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, dpi=110)
