@@ -23,6 +23,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -87,7 +88,7 @@ def write_bag(path: Path, cfg: Config, t: np.ndarray, values: np.ndarray) -> Non
     pose_t = np.arange(0.0, DURATION_S + 0.5, 0.01)
     xy = lawnmower(area_from_config(cfg), cfg.platform.speed, pose_t)
 
-    def header(ns: int) -> object:
+    def header(ns: int) -> Any:
         stamp = types["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
         return types["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="map")
 

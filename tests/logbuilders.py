@@ -137,7 +137,9 @@ def dataflash_text(messages: Mapping[str, tuple[str, str, Sequence[Sequence[Any]
     return "\n".join(lines) + "\n"
 
 
-def ros_pose(store: Any, kind: str, t_ns: int, p: Sequence[float], q: Sequence[float]) -> Any:
+def ros_pose(
+    store: Any, kind: str, t_ns: int, p: Sequence[float] | NDArray[Any], q: Sequence[float]
+) -> Any:
     """A ROS pose message of ``kind`` stamped ``t_ns``: position ``p``, quaternion ``q`` (wxyz)."""
     types = store.types
     header = ros_header(store, t_ns)
@@ -213,6 +215,6 @@ def typestore(ros: int) -> Any:
     return get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
 
 
-def as_f32(values: NDArray[np.float64]) -> NDArray[np.float64]:
+def as_f32(values: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
     """``values`` rounded to float32, as a log stores them, back in float64."""
     return np.asarray(values, dtype=np.float32).astype(np.float64)

@@ -285,7 +285,7 @@ def _hankel(k: Callable[[float], float], w: float, upper: float) -> float:
         limit=1000,
     )
     assert err < 1e-10 * SILL * RANGE**2
-    return 2 * math.pi * value
+    return float(2 * math.pi * value)
 
 
 @pytest.mark.parametrize("model", CLOSED_FORMS, ids=_ids)

@@ -50,7 +50,7 @@ def _implied_covariance(sampler: GridSampler) -> np.ndarray:
     else:
         v = sampler.eigenvectors
         k = (v * sampler.eigenvalues) @ v.T
-    return k + model.nugget * np.eye(ny * nx)
+    return np.asarray(k + model.nugget * np.eye(ny * nx))
 
 
 @pytest.mark.parametrize("area", AREA_CASES, ids=["square", "non-square"])

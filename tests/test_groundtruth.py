@@ -51,7 +51,7 @@ RNG_SEED = 4  # arbitrary fixed seed for poses, marker layouts and noise
 
 def floor(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The analytic floor pattern (degC): a heater-like bump pattern of 25-45 degC."""
-    return 35 + 8 * np.sin(np.pi * x + 0.3) * np.cos(np.pi * y / 1.3) + 2 * (x - 1)
+    return np.asarray(35 + 8 * np.sin(np.pi * x + 0.3) * np.cos(np.pi * y / 1.3) + 2 * (x - 1))
 
 
 # |grad floor| <= sqrt((8 pi + 2)^2 + (8 pi / 1.3)^2): the pattern's Lipschitz constant (degC/m).
@@ -125,12 +125,12 @@ def cell_average(area: Area) -> np.ndarray:
     xs = area.x[:, None] + g * r / 2
     ys = area.y[:, None] + g * r / 2
     values = floor(xs[None, None, :, :], ys[:, :, None, None])  # (ny, 8, nx, 8)
-    return np.einsum("i,j,yjxi->yx", w, w, values) / 4
+    return np.asarray(np.einsum("i,j,yjxi->yx", w, w, values) / 4)
 
 
 def attitude(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """A camera looking down, tilted by ``roll``, ``pitch`` (rad) and turned by ``yaw``."""
-    return euler_to_matrix(roll, pitch, yaw)[0] @ DOWN
+    return np.asarray(euler_to_matrix(roll, pitch, yaw)[0] @ DOWN)
 
 
 def survey(rng: np.random.Generator, tilt: float = 0.1) -> list[CameraPose]:
@@ -140,7 +140,7 @@ def survey(rng: np.random.Generator, tilt: float = 0.1) -> list[CameraPose]:
         for y in np.arange(0.2, 2.0, 0.4):
             r, p = rng.uniform(-tilt, tilt, 2)
             R = attitude(r, p, rng.uniform(-np.pi, np.pi))
-            poses.append(CameraPose([x, y, 1.8 + rng.uniform(-0.2, 0.2)], R))
+            poses.append(CameraPose(np.array([x, y, 1.8 + rng.uniform(-0.2, 0.2)]), R))
     return poses
 
 
@@ -163,7 +163,7 @@ def test_hfov_spans_the_image_edge_to_edge() -> None:
 
 def test_forward_model_is_opencvs() -> None:
     rng = np.random.default_rng(RNG_SEED)
-    pose = CameraPose([0.3, -0.2, 1.7], attitude(0.1, -0.05, 0.7))
+    pose = CameraPose(np.array([0.3, -0.2, 1.7]), attitude(0.1, -0.05, 0.7))
     points = np.column_stack([rng.uniform(-0.2, 0.8, 50), rng.uniform(-0.7, 0.3, 50), np.zeros(50)])
     ours, _ = project(CAMERA, pose, points)
     rvec = cv2.Rodrigues(pose.rotation.T)[0]
@@ -177,7 +177,7 @@ def test_forward_model_is_opencvs() -> None:
 def test_ground_points_invert_the_forward_model(tilt: tuple[float, float, float]) -> None:
     from fieldsense.calibration.groundtruth import ground_points
 
-    pose = CameraPose([1.0, 1.0, 1.8], attitude(*tilt))
+    pose = CameraPose(np.array([1.0, 1.0, 1.8]), attitude(*tilt))
     want, hit = ground_truth_points(CAMERA, pose)
     got, got_hit = ground_points(CAMERA, pose, pixel_grid(CAMERA))
     np.testing.assert_array_equal(got_hit, hit)
@@ -212,7 +212,8 @@ def test_rays_above_the_horizon_are_dropped() -> None:
     # Optical axis horizontal toward +y, image down toward -z: rows below the centre row
     # (v > cy = 119.5, i.e. rows 120-239) look down, the others up.
     level = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-    pose = CameraPose([2.0, 0.0, 0.3], level)  # the bottom row meets the floor 1.8 m ahead
+    # the bottom row meets the floor 1.8 m ahead
+    pose = CameraPose(np.array([2.0, 0.0, 0.3]), level)
     xy, hit = ground_points(cam, pose, pixel_grid(cam))
     assert hit.sum() == 120 * 320
     assert np.all(pixel_grid(cam)[hit, 1] > cam.cy)
@@ -292,7 +293,7 @@ def test_ignoring_the_distortion_fails_the_tolerance(tilted_survey: Survey) -> N
 
 
 def test_overlaps_are_averaged_and_counts_add() -> None:
-    pose = CameraPose([1.0, 1.0, 1.8], DOWN)
+    pose = CameraPose(np.array([1.0, 1.0, 1.8]), DOWN)
     a = splat(AREA, CAMERA, np.full((120, 160), 20.0), pose)
     b = splat(AREA, CAMERA, np.full((120, 160), 40.0), pose)
     m = mosaic(AREA, [a, b])
@@ -303,7 +304,7 @@ def test_overlaps_are_averaged_and_counts_add() -> None:
 
 
 def test_nan_pixels_are_skipped() -> None:
-    pose = CameraPose([1.0, 1.0, 1.8], DOWN)
+    pose = CameraPose(np.array([1.0, 1.0, 1.8]), DOWN)
     image = np.full((120, 160), 25.0)
     image[:, :80] = np.nan  # the left half dead: it sees x < 1 m
     m = mosaic(AREA, [splat(AREA, CAMERA, image, pose)])
@@ -316,7 +317,7 @@ def test_nan_pixels_are_skipped() -> None:
 def test_supersampling_leaves_no_holes_under_coarse_pixels() -> None:
     area = Area((2.0, 2.0), 0.05, ((0.0, 0.0), (2.0, 2.0)))
     cam = Camera.from_hfov(20, 15, 25.0)
-    pose = CameraPose([1.0, 1.0, 3.0], DOWN)
+    pose = CameraPose(np.array([1.0, 1.0, 3.0]), DOWN)
     # A nadir pinhole's pixels are h / fx = 3 tan(12.5 deg) / 10 = 6.65 cm on the ground,
     # larger than the 5 cm cells: 2 x 6.65 / 5 rounds up to 3 sub-pixels per side.
     assert supersampling(area, cam, pose) == 3
@@ -337,7 +338,7 @@ def test_splat_in_blocks_equals_splat_at_once(monkeypatch: pytest.MonkeyPatch) -
     import fieldsense.calibration.groundtruth as gt
 
     cam = Camera.from_hfov(20, 15, 25.0, (-0.3, 0.1, 0.0, 0.0, 0.0))
-    pose = CameraPose([1.0, 1.0, 3.0], attitude(0.2, 0.1, 0.5))
+    pose = CameraPose(np.array([1.0, 1.0, 3.0]), attitude(0.2, 0.1, 0.5))
     image = np.random.default_rng(RNG_SEED).uniform(20, 40, (15, 20))
     whole = splat(AREA, cam, image, pose)
     monkeypatch.setattr(gt, "BLOCK", 100)  # one image row (20 px x 9 sub-pixels) per block
@@ -351,7 +352,7 @@ def test_splat_in_blocks_equals_splat_at_once(monkeypatch: pytest.MonkeyPatch) -
 # --- PnP and correction ----------------------------------------------------------------------
 
 PNP_CAMERA = Camera.from_hfov(320, 240, 25.0, (-0.2, 0.05, 0.001, -0.0005, 0.0))
-PNP_TRUE = CameraPose([1.1, 0.9, 1.75], attitude(0.05, -0.08, 0.4))
+PNP_TRUE = CameraPose(np.array([1.1, 0.9, 1.75]), attitude(0.05, -0.08, 0.4))
 
 
 def markers(rng: np.random.Generator, n: int = 20, depth: float = 0.5) -> np.ndarray:
@@ -361,7 +362,7 @@ def markers(rng: np.random.Generator, n: int = 20, depth: float = 0.5) -> np.nda
     xy = undistort(PNP_CAMERA, uv)
     d = np.column_stack([xy, np.ones(n)]) @ PNP_TRUE.rotation.T
     z = rng.uniform(0.0, depth, n)
-    return PNP_TRUE.position + d * ((z - PNP_TRUE.position[2]) / d[:, 2])[:, None]
+    return np.asarray(PNP_TRUE.position + d * ((z - PNP_TRUE.position[2]) / d[:, 2])[:, None])
 
 
 def test_pnp_recovers_the_pose_from_noisy_markers() -> None:
@@ -408,7 +409,7 @@ def test_pnp_refuses_degenerate_markers() -> None:
 def test_correction_round_trip(frame: str) -> None:
     rng = np.random.default_rng(RNG_SEED)
     # A mounting offset: 3 cm, 2 cm, -1 cm and a 2 deg tilt between rigid body and optics.
-    offset = CameraPose([0.03, 0.02, -0.01], euler_to_matrix(0.02, -0.025, 0.01)[0])
+    offset = CameraPose(np.array([0.03, 0.02, -0.01]), euler_to_matrix(0.02, -0.025, 0.01)[0])
     lift = np.array([0.0, 0.0, 1.0])
     logged = [CameraPose(rng.uniform(0, 2, 3) + lift, attitude(*rng.uniform(-1, 1, 3)))
               for _ in range(5)]  # fmt: skip
@@ -539,7 +540,7 @@ def tilted_survey_poses(root: Path) -> list[CameraPose]:
 def test_cli_calibrate_then_correct(capsys: pytest.CaptureFixture[str], inputs: Path) -> None:
     rng = np.random.default_rng(RNG_SEED)
     # The rigid body the motion capture tracks is 3 cm, 2 cm, -1 cm and ~2 deg off the optics.
-    mount = CameraPose([0.03, 0.02, -0.01], euler_to_matrix(0.02, -0.025, 0.01)[0])
+    mount = CameraPose(np.array([0.03, 0.02, -0.01]), euler_to_matrix(0.02, -0.025, 0.01)[0])
     true = tilted_survey_poses(inputs)
     names = [f"img{k:02d}.npy" for k in range(9)]
     write_poses(inputs / "poses.csv", names, [p.compose(mount.inverse()) for p in true])

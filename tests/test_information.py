@@ -13,7 +13,7 @@ from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import Gaussian
 from fieldsense.gp.dense import footprint_covariance
 from fieldsense.gp.prior import area_from_config, make_prior, prior_from_config, sensor_from_config
-from fieldsense.planning.information import best, entropy_gain, mi_gain
+from fieldsense.planning.information import Lattice, best, entropy_gain, mi_gain
 from fieldsense.planning.lattice import make_lattice
 from fieldsense.sensing.readings import Readings, observe
 from fieldsense.sensing.sensors import InfraredSensor
@@ -37,7 +37,7 @@ def _cond_entropy(cov: np.ndarray, y: int, given: list[int]) -> float:
     )
 
 
-def _setup() -> tuple[Readings, Readings, object]:
+def _setup() -> tuple[Readings, Readings, Lattice]:
     rng = np.random.default_rng(0)
     flown = observe(SENSOR, Poses.nadir(rng.uniform(0.2, 1.0, (7, 2)), HEIGHT))
     cand = observe(SENSOR, Poses.nadir(rng.uniform(0.2, 1.0, (6, 2)), HEIGHT))

@@ -264,7 +264,7 @@ def flight_angles(us: NDArray[np.int64]) -> tuple[Array, Array, Array]:
     """The flight's attitude in NED angles: ENU ``Rz(a) Rx(TILT)`` is NED yaw ``pi/2 - a``, roll
     ``TILT`` (a rotation about the vertical keeps its rate; a heading turns the other way)."""
     a = OMEGA * us / 1e6
-    return np.pi / 2 - a, np.zeros(a.size), np.full(a.size, TILT)
+    return np.asarray(np.pi / 2 - a, dtype=np.float64), np.zeros(a.size), np.full(a.size, TILT)
 
 
 def ulog_topics(

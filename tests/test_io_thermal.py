@@ -107,7 +107,7 @@ def planck(raw: np.ndarray, emissivity: float = 1.0, reflected_k: float = 293.15
     e, t_refl = float(np.float32(emissivity)), float(np.float32(reflected_k))
     raw_refl = r1 / (r2 * (np.exp(b / t_refl) - f)) - o
     raw_obj = (raw.astype(float) - (1 - e) * raw_refl) / e
-    return b / np.log(r1 / (r2 * (raw_obj + o)) + f) - 273.15
+    return np.asarray(b / np.log(r1 / (r2 * (raw_obj + o)) + f) - 273.15)
 
 
 # --- camera.toml -----------------------------------------------------------------------------
@@ -333,7 +333,10 @@ def test_cli_mosaics_a_flir_sequence(capsys: pytest.CaptureFixture[str], tmp_pat
             tmp_path / "poses.csv", "--camera", tmp_path / "camera.toml", "--out", out]  # fmt: skip
     assert main([str(a) for a in argv]) == 0, capsys.readouterr().err
     area, cam = Area((2.0, 2.0), 0.05, ((0.2, 0.2), (1.8, 1.8))), Camera.from_hfov(160, 120, 25.0)
-    poses = [CameraPose(p, DOWN) for p in ([0.7, 1, 1.8], [1.3, 1, 1.8], [1, 1.2, 1.6])]
+    poses = [
+        CameraPose(np.array(p, dtype=float), DOWN)
+        for p in ([0.7, 1, 1.8], [1.3, 1, 1.8], [1, 1.2, 1.6])
+    ]
     want = mosaic(area, (splat(area, cam, planck(r), p)
                          for r, p in zip([*frames, frames[1]], poses, strict=True)))  # fmt: skip
     np.testing.assert_allclose(read_field(out, "truth", area)[0], want.truth, atol=1e-9)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.typing import ArrayLike
 from pymavlink import mavwp
 
 from fieldsense.config import Config
@@ -53,7 +54,7 @@ def planned() -> tuple[np.ndarray, np.ndarray]:
     return plan.t, plan.path
 
 
-def _local(lat: np.ndarray, lon: np.ndarray, alt_rel: np.ndarray) -> np.ndarray:
+def _local(lat: ArrayLike, lon: ArrayLike, alt_rel: ArrayLike) -> np.ndarray:
     """Local positions of relative-altitude items (heights above the origin's altitude)."""
     return geodetic_to_enu(lat, lon, np.asarray(alt_rel) + ORIGIN.alt_m, ORIGIN)
 
@@ -106,7 +107,7 @@ def test_speed_changes_fly_the_planned_speed(
 def test_holds_and_speed_changes_of_a_hand_made_path() -> None:
     t = [0.0, 2.0, 5.0, 6.0, 8.0]
     # 1 m in 2 s (0.5 m/s), held from t = 2 to 6 s (4 s), then 0.5 m in 2 s (0.25 m/s)
-    xyz = [[0, 0, 1], [1, 0, 1], [1, 0, 1], [1, 0, 1], [1, 0.5, 1]]
+    xyz: list[list[float]] = [[0, 0, 1], [1, 0, 1], [1, 0, 1], [1, 0, 1], [1, 0.5, 1]]
     items = mission_items(t, xyz, ORIGIN, MissionOptions(acceptance_radius_m=0.05))
     kinds = [i.command for i in items]
     assert kinds == [TAKEOFF, WAYPOINT, SPEED, WAYPOINT, SPEED, WAYPOINT, LAND]
@@ -196,7 +197,7 @@ def test_geodetic_formats_without_origin_are_refused_and_nothing_is_written(
     path = tmp_path / name
     path.write_text("old", encoding="utf-8")
     with pytest.raises(InputError, match=r"--origin LAT,LON,ALT") as err:
-        write_mission(path, [0.0, 1.0], [[0, 0, 1], [0.3, 0, 1]], None)
+        write_mission(path, [0.0, 1.0], [[0.0, 0.0, 1.0], [0.3, 0.0, 1.0]], None)
     assert "\n" not in str(err.value)
     assert name in str(err.value)
     assert path.read_text(encoding="utf-8") == "old"
@@ -214,7 +215,7 @@ def test_bad_paths_and_formats_are_refused(tmp_path: Path) -> None:
     assert check_target(tmp_path / "a.txt", None, ORIGIN) == "waypoints"
     with pytest.raises(InputError, match="--origin"):
         check_target(tmp_path / "a.csv", "geojson", None)
-    cases = [
+    cases: list[tuple[list[float], list[list[float]], str]] = [
         ([0.0, 1.0], [[0, 0, 1]], "xyz \\(n, 3\\)"),
         ([1.0, 0.0], [[0, 0, 1], [1, 0, 1]], "earlier"),
         ([0.0, 1.0], [[0, 0, 1], [1, 0, -0.5]], "below ground"),

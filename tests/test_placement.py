@@ -10,10 +10,11 @@ import pytest
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import Gaussian
+from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import make_prior
 from fieldsense.planning.lattice import lattice_points
 from fieldsense.planning.placement import candidate_covariance, place
-from fieldsense.sensing.readings import observe
+from fieldsense.sensing.readings import Readings, observe
 from fieldsense.sensing.sensors import InfraredSensor
 
 MODEL = Gaussian(sill=36.0, range=0.646)  # the paper's fitted model (Section V)
@@ -21,7 +22,7 @@ SENSOR = InfraredSensor(noise_std=0.5)  # DESIGN section 9 defaults
 AREA = Area(size=(2.0, 2.0), resolution=0.1, flight_region=((0.2, 0.2), (1.8, 1.8)))
 
 
-def _problem(method: str = "dense"):  # type: ignore[no-untyped-def]
+def _problem(method: str = "dense") -> tuple[Posterior, Poses, Readings]:
     poses = Poses.nadir(lattice_points(AREA, 0.25), 1.8)
     readings = observe(SENSOR, poses)
     prior = make_prior(MODEL, [-0.2, -0.2], [2.2, 2.2], method=method)
@@ -34,7 +35,9 @@ def _brute_gain(cov: np.ndarray, chosen: list[int], y: int, criterion: str) -> f
     def h(given: list[int]) -> float:
         both = [*given, y]
         ld = np.linalg.slogdet(cov[np.ix_(both, both)])[1]
-        return 0.5 * (ld - (np.linalg.slogdet(cov[np.ix_(given, given)])[1] if given else 0.0))
+        return float(
+            0.5 * (ld - (np.linalg.slogdet(cov[np.ix_(given, given)])[1] if given else 0.0))
+        )
 
     rest = [i for i in range(cov.shape[0]) if i not in chosen and i != y]
     return h(chosen) - (h(rest) if criterion == "mi" else 0.0)
@@ -72,7 +75,10 @@ def test_mutual_information_reached_is_i_of_a_and_the_rest() -> None:
     cov = candidate_covariance(prior, readings)
     a = list(result.indices)
     u = [i for i in range(len(poses)) if i not in a]
-    ld = lambda idx: np.linalg.slogdet(cov[np.ix_(idx, idx)])[1]  # noqa: E731
+
+    def ld(idx: list[int]) -> float:
+        return float(np.linalg.slogdet(cov[np.ix_(idx, idx)])[1])
+
     mi = 0.5 * (ld(a) + ld(u) - ld(list(range(len(poses)))))
     assert result.mutual_information == pytest.approx(mi, rel=1e-8)
 

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel, Matern
 
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
-from fieldsense.gp.covariance import Gaussian, Matern32, Matern52
+from fieldsense.gp.covariance import CovarianceModel, Gaussian, Matern32, Matern52
 from fieldsense.gp.dense import DensePosterior
 from fieldsense.gp.fields import GridSampler
 from fieldsense.gp.prior import make_prior
@@ -48,13 +48,14 @@ def _ir_readings(rng: np.random.Generator, n: int, values: bool = True) -> Readi
         (Matern52(36.0, 0.646), ConstantKernel(36.0, "fixed") * Matern(0.646, "fixed", 2.5)),
     ],
 )
-def test_point_sensor_posterior_equals_scikit_learn(model, kernel) -> None:
+def test_point_sensor_posterior_equals_scikit_learn(model: CovarianceModel, kernel: Kernel) -> None:
     """Oracle: scikit-learn's GaussianProcessRegressor with a fixed kernel, alpha = sigma_n^2,
     zero mean on v - mu (the known-mean case of Eqs. 4-5), to 1e-8 relative (issue 2)."""
     rng = np.random.default_rng(1)
     xy, readings = _point_readings(rng, 60)
     post = DensePosterior(model, mean=30.0).condition(readings)
     gpr = GaussianProcessRegressor(kernel, alpha=NOISE**2, optimizer=None, normalize_y=False)
+    assert readings.values is not None
     gpr.fit(xy, readings.values - 30.0)
     mu, sd = gpr.predict(AREA.cells, return_std=True)
     est = post.predict(AREA)
@@ -99,7 +100,7 @@ def test_infrared_posterior_equals_dense_definition_of_eqs_4_to_7() -> None:
     gain = np.linalg.inv(cov_v + NOISE**2 * np.eye(len(v)))
     mean = 30.0 + cov_vx.T @ gain @ (v - 30.0)  # Eq. 4
     cov = K - cov_vx.T @ gain @ cov_vx  # Eq. 5
-    post = DensePosterior(MODEL, mean=30.0).condition(Readings(fp, NOISE**2, v))
+    post = DensePosterior(MODEL, mean=30.0).condition(Readings(fp, np.full(len(v), NOISE**2), v))
     est = post.predict(area)
     np.testing.assert_allclose(est.mean.ravel(), mean, rtol=1e-8)
     np.testing.assert_allclose(est.std.ravel(), np.sqrt(np.diag(cov)), rtol=1e-8)
@@ -134,6 +135,7 @@ def test_estimated_mean_is_generalised_least_squares() -> None:
     rng = np.random.default_rng(4)
     xy, readings = _point_readings(rng, 50)
     v = readings.values
+    assert v is not None
     C = MODEL.matrix(xy) + NOISE**2 * np.eye(len(v))
     Ci = np.linalg.inv(C)
     one = np.ones(len(v))

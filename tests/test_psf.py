@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -101,11 +102,11 @@ def _disc_sweep(height: float, radius: float, sigma_deg: float, angles: np.ndarr
             d = math.sqrt((r * math.cos(phi) - xs) ** 2 + (r * math.sin(phi)) ** 2 + height**2)
             return math.exp(-0.5 * (math.acos(height / d) / s) ** 2) * height / d**3 * r
 
-        return integrate.dblquad(f, 0.0, 2 * math.pi, 0.0, radius, epsabs=0, epsrel=1e-10)[0]
+        return float(integrate.dblquad(f, 0.0, 2 * math.pi, 0.0, radius, epsabs=0, epsrel=1e-10)[0])
 
     xs = height * np.tan(np.radians(angles))
     e = np.array([excess(float(x)) for x in xs])
-    return e / e.max()
+    return np.asarray(e / e.max())
 
 
 def test_small_source_sweep_traces_the_psf_with_the_stated_corrections() -> None:
@@ -164,7 +165,7 @@ def test_fit_refuses_what_it_cannot_fit() -> None:
 # --- the command line -----------------------------------------------------------------------
 
 
-def _write_sweep(path: Path, columns: dict[str, object]) -> None:
+def _write_sweep(path: Path, columns: Mapping[str, object]) -> None:
     header = ",".join(columns)
     rows = zip(*[np.asarray(v).tolist() for v in columns.values()], strict=True)
     path.write_text(header + "\n" + "".join(",".join(map(str, r)) + "\n" for r in rows))

@@ -23,7 +23,7 @@ def test_every_public_name_resolves_and_is_documented() -> None:
         if name != "__version__":
             assert value.__doc__, f"fieldsense.{name} has no docstring"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        _ = fieldsense.nope  # type: ignore[attr-defined]
+        _ = fieldsense.nope
 
 
 def test_readme_library_example_runs_as_written() -> None:

@@ -24,10 +24,10 @@ import xarray as xr
 
 from fieldsense.config import Config
 from fieldsense.errors import InputError
+from fieldsense.evaluation.flight import FlightScore
 from fieldsense.evaluation.metrics import rmse
 from fieldsense.evaluation.scoring import (
     FILES,
-    FlightScore,
     evaluate_flight,
     evaluation_times,
     score_flight,

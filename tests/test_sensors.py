@@ -33,7 +33,7 @@ def field(x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
 
 def reading(fp: Footprint) -> np.ndarray:
     """Noise-free readings ``(n,)`` of :func:`field`: Eq. 3, ``sum_i w_i x_i``."""
-    return np.sum(fp.weights * field(fp.points[..., 0], fp.points[..., 1]), axis=1)
+    return np.asarray(np.sum(fp.weights * field(fp.points[..., 0], fp.points[..., 1]), axis=1))
 
 
 def attitude_pose(
@@ -60,7 +60,7 @@ def ground_hit(position: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """``(x, y)`` where the ray ``position + t direction`` (t > 0) meets z = 0."""
     assert direction[2] < 0, "the oracle's rays all point down"
     t = -position[2] / direction[2]
-    return (position + t * direction)[:2]
+    return np.asarray((position + t * direction)[:2])
 
 
 def direction_oracle(position: np.ndarray, facing: np.ndarray, fov: float, sigma: float) -> float:
@@ -89,7 +89,7 @@ def direction_oracle(position: np.ndarray, facing: np.ndarray, fov: float, sigma
     opts = {"epsabs": 0.0, "epsrel": 1e-11}
     num, _ = integrate.dblquad(value, 0.0, theta_s, 0.0, 2 * math.pi, **opts)
     den, _ = integrate.dblquad(lambda phi, th: psf(th), 0.0, theta_s, 0.0, 2 * math.pi, **opts)
-    return num / den
+    return float(num / den)
 
 
 def ground_oracle(position: np.ndarray, facing: np.ndarray, fov: float, sigma: float) -> float:
@@ -110,15 +110,16 @@ def ground_oracle(position: np.ndarray, facing: np.ndarray, fov: float, sigma: f
 
     def edge(psi: float) -> float:
         u = (math.cos(psi), math.sin(psi))
-        return optimize.brentq(
+        root = optimize.brentq(
             lambda r: theta(c[0] + r * u[0], c[1] + r * u[1]) - theta_s, 0.0, 50 * h, xtol=1e-14
         )
+        return float(root)
 
     def weight(rho: float, psi: float) -> float:
         x, y = c[0] + rho * math.cos(psi), c[1] + rho * math.sin(psi)
         dist = math.sqrt((x - position[0]) ** 2 + (y - position[1]) ** 2 + h * h)
         cos_inc = h / dist
-        return math.exp(-0.5 * (theta(x, y) / s) ** 2) * cos_inc / dist**2 * rho
+        return float(math.exp(-0.5 * (theta(x, y) / s) ** 2) * cos_inc / dist**2 * rho)
 
     def xy(rho: float, psi: float) -> tuple[float, float]:
         return c[0] + rho * math.cos(psi), c[1] + rho * math.sin(psi)
@@ -133,7 +134,7 @@ def ground_oracle(position: np.ndarray, facing: np.ndarray, fov: float, sigma: f
         **opts,
     )
     den, _ = integrate.dblquad(weight, 0.0, 2 * math.pi, 0.0, edge, **opts)
-    return num / den
+    return float(num / den)
 
 
 ORACLE_CASES = {

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import gstools as gs
 import numpy as np
@@ -157,7 +159,7 @@ def test_default_bins() -> None:
 # GSTools 1.7 twins of our models: Gaussian needs rescale=1 (DESIGN section 3); Matérn's
 # len_scale is ours / sqrt(2) (GSTools' Matern uses sqrt(nu) h / len_scale where
 # scikit-learn, and we, use sqrt(2 nu) d / a), with nu held fixed in the fit
-GSTOOLS = {
+GSTOOLS: dict[str, tuple[Callable[[], Any], float, dict[str, bool]]] = {
     "gaussian": (lambda: gs.Gaussian(dim=2, rescale=1.0), 1.0, {}),
     "exponential": (lambda: gs.Exponential(dim=2), 1.0, {}),
     "matern32": (lambda: gs.Matern(dim=2, nu=1.5), math.sqrt(2.0), {"nu": False}),

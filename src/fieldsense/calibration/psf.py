@@ -129,7 +129,7 @@ def mass_inside(sigma_deg: float, half_angle_deg: float) -> float:
 
     upper = min(math.pi, 40.0 * s)  # beyond 40 sigma the integrand is below 1e-300
     total = integrate.quad(f, 0.0, upper, limit=200)[0]
-    return min(1.0, integrate.quad(f, 0.0, min(t, upper), limit=200)[0] / total)
+    return float(min(1.0, integrate.quad(f, 0.0, min(t, upper), limit=200)[0] / total))
 
 
 def half_angle_holding(sigma_deg: float, fraction: float = 0.95) -> float:

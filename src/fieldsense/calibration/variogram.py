@@ -339,7 +339,9 @@ def fit_model(variogram: Variogram, name: str) -> Fit:
     root_w = np.sqrt(w / w.sum())
 
     def residual(p: Array) -> Array:
-        return root_w * (p[2] + p[0] * (1.0 - unit.correlation(h / p[1])) - g)
+        return np.asarray(
+            root_w * (p[2] + p[0] * (1.0 - unit.correlation(h / p[1])) - g), dtype=np.float64
+        )
 
     lower = np.array([1e-9 * top, RANGE_BOUNDS[0] * h[0], 0.0])
     upper = np.array([SILL_UPPER * top, RANGE_BOUNDS[1] * h[-1], SILL_UPPER * top])

@@ -75,7 +75,7 @@ class Area:
         """Whether points ``(..., 2)`` lie in the area (or, with ``region``, the flight region)."""
         p = np.asarray(xy, dtype=float)
         lo, hi = self.bounds(region)
-        return np.all((p >= lo - tol) & (p <= hi + tol), axis=-1)
+        return np.asarray(np.all((p >= lo - tol) & (p <= hi + tol), axis=-1), dtype=np.bool_)
 
     def bounds(self, region: bool = False) -> tuple[Array, Array]:
         """``(lower, upper)`` corners of the area or of the flight region, in metres."""

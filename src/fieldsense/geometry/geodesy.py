@@ -88,7 +88,9 @@ class GeodeticOrigin:
 
     def ecef(self) -> Array:
         """ECEF position ``(3,)`` of the origin (m)."""
-        return geodetic_to_ecef(self.lat_deg, self.lon_deg, self.alt_m)[0]
+        return np.asarray(
+            geodetic_to_ecef(self.lat_deg, self.lon_deg, self.alt_m)[0], dtype=np.float64
+        )
 
     def rotation(self) -> Array:
         """``(3, 3)`` matrix whose rows are the east, north and up unit vectors in ECEF."""

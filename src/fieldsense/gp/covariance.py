@@ -86,7 +86,7 @@ class CovarianceModel(ABC):
     def __call__(self, d: ArrayLike) -> Array:
         """``K(d)`` including the nugget at ``d == 0``."""
         d = np.asarray(d, dtype=float)
-        return self.smooth_covariance(d) + self.nugget * (d == 0)
+        return np.asarray(self.smooth_covariance(d) + self.nugget * (d == 0), dtype=np.float64)
 
     def variogram(self, d: ArrayLike) -> Array:
         """Semivariogram ``gamma(d) = K(0) - K(d)``, zero at ``d = 0``."""
@@ -127,7 +127,7 @@ class CovarianceModel(ABC):
             return float(self.smooth_covariance(d) * special.j0(w * d) * d)
 
         value, _ = integrate.quad(f, 0.0, upper, limit=400)
-        return 2.0 * math.pi * value
+        return float(2.0 * math.pi * value)
 
     def _support(self) -> float:
         """Scaled distance beyond which ``rho`` is negligible (1e-16)."""
@@ -151,12 +151,14 @@ class Gaussian(CovarianceModel):
     smooth: ClassVar[bool] = True
 
     def correlation(self, r: Array) -> Array:
-        return np.exp(-np.square(r))
+        return np.asarray(np.exp(-np.square(r)), dtype=np.float64)
 
     def spectral_density(self, omega: ArrayLike) -> Array:
         w = np.asarray(omega, dtype=float)
         a = self.range
-        return self.sill * math.pi * a * a * np.exp(-(a * a) * w * w / 4.0)
+        return np.asarray(
+            self.sill * math.pi * a * a * np.exp(-(a * a) * w * w / 4.0), dtype=np.float64
+        )
 
     def _support(self) -> float:
         return 6.1
@@ -183,7 +185,7 @@ class Matern32(CovarianceModel):
 
     def correlation(self, r: Array) -> Array:
         s = math.sqrt(3.0) * r
-        return (1.0 + s) * np.exp(-s)
+        return np.asarray((1.0 + s) * np.exp(-s), dtype=np.float64)
 
     def spectral_density(self, omega: ArrayLike) -> Array:
         return _matern_density(self, 1.5, omega)
@@ -198,7 +200,7 @@ class Matern52(CovarianceModel):
 
     def correlation(self, r: Array) -> Array:
         s = math.sqrt(5.0) * r
-        return (1.0 + s + s * s / 3.0) * np.exp(-s)
+        return np.asarray((1.0 + s + s * s / 3.0) * np.exp(-s), dtype=np.float64)
 
     def spectral_density(self, omega: ArrayLike) -> Array:
         return _matern_density(self, 2.5, omega)
@@ -224,7 +226,9 @@ def _matern_density(model: CovarianceModel, nu: float, omega: ArrayLike) -> Arra
     a = model.range
     lam = 2.0 * nu / (a * a)
     # D = 2 in Eq. 4.15, in angular frequency: S(w) = sill 4 pi nu lam^nu (lam + w^2)^-(nu + 1)
-    return model.sill * 4.0 * math.pi * nu * lam**nu * (lam + w * w) ** (-(nu + 1.0))
+    return np.asarray(
+        model.sill * 4.0 * math.pi * nu * lam**nu * (lam + w * w) ** (-(nu + 1.0)), dtype=np.float64
+    )
 
 
 MODELS: dict[str, type[CovarianceModel]] = {

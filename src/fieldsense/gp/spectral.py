@@ -102,7 +102,7 @@ class SpectralBasis:
         fx = self.axis(fp.points[..., 0], 0)
         fy = self.axis(fp.points[..., 1], 1)
         h = np.matmul((fx * fp.weights[..., None]).transpose(0, 2, 1), fy)  # (n, J_x, J_y)
-        return h.reshape(len(fp), -1) * self.scale
+        return np.asarray(h.reshape(len(fp), -1) * self.scale, dtype=np.float64)
 
     def point_features(self, xy: Array) -> Array:
         """Whitened features ``(p, M)`` at ground points ``(p, 2)``."""
@@ -117,7 +117,9 @@ class SpectralBasis:
         self.check_inside(np.array([[x.min(), y.min()], [x.max(), y.max()]]))
         c = (coefs * self.scale[:, None]).reshape(*self.modes, -1)  # (jx, jy, r)
         t = np.einsum("yb,abr->ray", self.axis(y, 1), c, optimize=True)  # (r, jx, ny)
-        return np.einsum("ray,xa->ryx", t, self.axis(x, 0), optimize=True)
+        return np.asarray(
+            np.einsum("ray,xa->ryx", t, self.axis(x, 0), optimize=True), dtype=np.float64
+        )
 
     def grid_variance(self, cov: Array, x: Array, y: Array) -> Array:
         """``phi(p)^T diag(s) cov diag(s) phi(p)`` on the grid ``(ny, nx)`` (separable)."""
@@ -129,7 +131,7 @@ class SpectralBasis:
         u = (ax @ s.reshape(jx, -1)).reshape(x.size, jy, jx, jy)
         v = np.einsum("xbcd,xc->xbd", u, ax, optimize=True)
         w = np.einsum("yb,xbd->yxd", ay, v, optimize=True)
-        return np.einsum("yxd,yd->yx", w, ay, optimize=True)
+        return np.asarray(np.einsum("yxd,yd->yx", w, ay, optimize=True), dtype=np.float64)
 
     def gram(self, area: Area, cells: NDArray[np.bool_] | None = None) -> Array:
         """``W = D Phi' Phi D`` over the grid's ``cells`` (all by default): ``(M, M)``.
@@ -367,7 +369,7 @@ class SpectralPosterior(Posterior):
 
     def variance(self, a: Footprint) -> Array:
         h = self.basis.features(a)
-        return np.einsum("nm,nm->n", h @ self.sigma, h)
+        return np.asarray(np.einsum("nm,nm->n", h @ self.sigma, h), dtype=np.float64)
 
     def _point_terms(self, xy: Array) -> tuple[Array, Array, Array]:
         h = self.basis.point_features(xy)

@@ -150,4 +150,4 @@ def _remove(prec: Array, a: int) -> Array:
     out = prec - np.outer(col, col) / col[a]
     out[a, :] = 0.0
     out[:, a] = 0.0
-    return out
+    return np.asarray(out, dtype=np.float64)

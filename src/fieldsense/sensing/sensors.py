@@ -50,7 +50,7 @@ class Footprint:
 
     def centres(self) -> Array:
         """Weighted centre ``(n, 2)`` of each footprint (m)."""
-        return np.einsum("nq,nqk->nk", self.weights, self.points)
+        return np.asarray(np.einsum("nq,nqk->nk", self.weights, self.points), dtype=np.float64)
 
     def __getitem__(self, index: slice | NDArray[np.intp] | NDArray[np.bool_]) -> Footprint:
         return Footprint(self.points[index], self.weights[index])

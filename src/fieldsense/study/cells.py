@@ -167,7 +167,7 @@ def run_noise(cfg: Config, cell: Cell, runs: NDArray[np.intp]) -> Array:
         out[n_static:, k] = np.random.default_rng([seed, 2, c, p, int(r)]).standard_normal(
             len(sd) - n_static
         )
-    return out * sd[:, None]
+    return np.asarray(out * sd[:, None], dtype=np.float64)
 
 
 def simulate_chunk(
@@ -246,7 +246,8 @@ def _single_thread_blas() -> AbstractContextManager[object]:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - the pool's environment variables apply instead
         return nullcontext()
-    return threadpool_limits(1)
+    limits: AbstractContextManager[object] = threadpool_limits(1)
+    return limits
 
 
 def config_text(cfg: Config) -> str:

@@ -84,7 +84,7 @@ class GreedyPlanner:
         )
         inside = problem.area.contains(pts, region=True)
         if np.any(inside):
-            return pts[inside]
+            return np.asarray(pts[inside], dtype=np.float64)
         lo, hi = problem.area.bounds(region=True)
         return np.unique(np.clip(pts, lo, hi), axis=0)
 
