@@ -409,18 +409,22 @@ def ulog_boundaries(data: bytes) -> list[int]:
 
 
 def test_bad_ulogs_refused(tmp_path: Path) -> None:
+    """With the strict option a cut-off or damaged file is refused, saying where; without it
+    the whole messages are read (tests/test_io_logs_damage.py)."""
     data = lb.ulog_bytes(ulog_topics())
     path = tmp_path / "f.ulg"
     path.write_bytes(data[:-3])  # the last data message cut
-    with pytest.raises(InputError, match=r"f\.ulg: truncated ULog file"):
-        read_log(path)
+    strict = LogOptions(strict=True)
+    with pytest.raises(InputError, match=r"f\.ulg: truncated ULog file \(the last message is cut"):
+        read_log(path, strict)
+    assert read_log(path)[1].dropped_records == 1
     middle = ulog_boundaries(data)[len(ulog_boundaries(data)) // 2]
     path.write_bytes(data[:middle] + b"\xff" * 64 + data[middle:])  # a 65535-byte "message"
-    with pytest.raises(InputError, match=r"truncated ULog file \(the message at byte \d+ runs"):
-        read_log(path)
+    with pytest.raises(InputError, match=r"corrupt ULog file \(\d+ of \d+ bytes .* at byte \d+"):
+        read_log(path, strict)
     path.write_bytes(data[:middle] + b"\x10\x00\x00" + bytes(16) + data[middle:])  # type 0
     with pytest.raises(InputError, match=r"f\.ulg: corrupt ULog file") as err:
-        read_log(path)
+        read_log(path, strict)
     assert "\n" not in str(err.value)
     path.write_bytes(b"ULog" + data[7:])  # a broken magic: read by name, refused by pyulog
     with pytest.raises(InputError, match=r"not a readable ULog file \(Invalid file format"):
@@ -475,7 +479,8 @@ def test_dataflash_builder_and_decoder_agree_with_pymavlink(tmp_path: Path) -> N
     )
     path = tmp_path / "f.bin"
     path.write_bytes(lb.dataflash_bytes(messages))
-    ours = read_records(path, list(messages))
+    ours, damage = read_records(path, list(messages))
+    assert not damage
     reader = DFReader_binary(str(path))
     for name, (_, columns, rows) in messages.items():
         theirs = []
@@ -593,12 +598,13 @@ def test_bad_dataflash_logs_refused(tmp_path: Path) -> None:
     data = lb.dataflash_bytes(dataflash_messages())
     path = tmp_path / "f.bin"
     path.write_bytes(data[:-5])
-    with pytest.raises(InputError, match=r"f\.bin: truncated DataFlash log"):
-        read_log(path)
+    strict = LogOptions(strict=True)
+    with pytest.raises(InputError, match=r"f\.bin: truncated DataFlash log \(the last record"):
+        read_log(path, strict)
     middle = len(data) // 2
     path.write_bytes(data[:middle] + b"\x00" * 700 + data[middle:])
-    with pytest.raises(InputError, match=r"corrupt DataFlash log \(700 bytes belong to no record"):
-        read_log(path)
+    with pytest.raises(InputError, match=r"corrupt DataFlash log \(716 of 20931 bytes in no"):
+        read_log(path, strict)  # the 700 bytes and the 16-byte record they cut into
     path.write_bytes(b"not a flight log\n" * 10)
     with pytest.raises(InputError, match=r"f\.bin: not a DataFlash log"):
         read_log(path)

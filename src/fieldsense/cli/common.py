@@ -114,6 +114,18 @@ def add_log_options(c: argparse.ArgumentParser) -> None:
         metavar=("X", "Y", "Z"),
         help="subtracted from logged positions (m)",
     )
+    g.add_argument(
+        "--strict-log",
+        action="store_true",
+        default=None,
+        help="refuse a log with a cut-off tail or a damaged stretch (default: read its whole "
+        "records and report what was left out)",
+    )
+    g.add_argument(
+        "--pose-frame",
+        metavar="PARENT:CHILD",
+        help="ROS: the pose of frame CHILD in frame PARENT, chained through /tf and /tf_static",
+    )
 
 
 def log_options(args: argparse.Namespace) -> LogOptions:
@@ -131,7 +143,19 @@ def log_options(args: argparse.Namespace) -> LogOptions:
         "time_source": args.time_source,
         "geodetic_origin": tuple(args.geodetic_origin) if args.geodetic_origin else None,
         "local_origin": tuple(args.local_origin) if args.local_origin else None,
+        "strict": args.strict_log,
+        "pose_frame": _frame_pair(args.pose_frame) if args.pose_frame else None,
     }
     if args.valid_range:
         given |= {"min_c": args.valid_range[0], "max_c": args.valid_range[1]}
     return LogOptions(**{k: v for k, v in given.items() if v is not None})
+
+
+def _frame_pair(text: str) -> tuple[str, str]:
+    """``PARENT:CHILD`` as a pair of frame ids."""
+    from fieldsense.errors import InputError
+
+    parent, sep, child = text.partition(":")
+    if not sep or not parent or not child or ":" in child:
+        raise InputError(f"--pose-frame {text}: expected PARENT:CHILD, say map:ir_sensor")
+    return parent, child

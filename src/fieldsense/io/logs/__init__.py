@@ -60,8 +60,8 @@ SUFFIXES = {
     ".log": "dataflash",
 }
 BAG_SUFFIX = {b"#ROSBAG V2.0": ".bag", b"SQLite format 3\x00": ".db3", b"\x89MCAP": ".mcap"}
-CSV_OPTIONS = ("min_c", "max_c")
-"""The only options that apply to a readings CSV file."""
+CSV_OPTIONS = ("min_c", "max_c", "strict")
+"""The only options that apply to a readings CSV file (its reader is always strict)."""
 
 
 def log_format(path: Path) -> str:

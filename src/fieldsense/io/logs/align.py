@@ -32,7 +32,7 @@ east).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,7 @@ from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import facing_from_attitude
 from fieldsense.io.logs.options import LogOptions
+from fieldsense.io.logs.resync import Damage
 from fieldsense.io.readings import ReadingsTable
 
 Ticks = NDArray[np.int64]
@@ -81,13 +82,15 @@ class Stream:
 
 @dataclass(frozen=True)
 class LogStreams:
-    """What a log reader found: three streams on one clock of ``ticks_per_s`` ticks a second."""
+    """What a log reader found: three streams on one clock of ``ticks_per_s`` ticks a second,
+    and what it left out of the file (a cut-off tail, damaged stretches)."""
 
     format: str
     ticks_per_s: int
     position: Stream
     attitude: Stream
     temperature: Stream
+    damage: Damage = field(default_factory=Damage)
 
 
 @dataclass(frozen=True)
@@ -121,6 +124,11 @@ class LogReport:
         The log's clock at ``t = 0``, seconds (CSV: 0, times are the file's).
     clock_offset_s
         The offset added to the readings' times.
+    dropped_bytes, dropped_records
+        Bytes of the file in no whole record (a cut-off tail, damaged stretches) and records
+        lost with them (a lower bound; :class:`~fieldsense.io.logs.resync.Damage`).
+    damage
+        One line per stretch left out: byte offset, length, what it was.
     """
 
     path: str
@@ -138,6 +146,9 @@ class LogReport:
     rejected_samples: int = 0
     time_origin_s: float = 0.0
     clock_offset_s: float = 0.0
+    dropped_bytes: int = 0
+    dropped_records: int = 0
+    damage: tuple[str, ...] = ()
 
     def lines(self) -> list[str]:
         """The report as human-readable lines."""
@@ -157,12 +168,19 @@ class LogReport:
                 f"rejected {self.rejected_samples}; t = 0 at log time {self.time_origin_s:.6f} s, "
                 f"clock offset {self.clock_offset_s:g} s"
             )
+        if self.dropped_bytes:
+            out.append(
+                f"  left out of the file: {self.dropped_bytes} bytes, {self.dropped_records} "
+                f"record{'s' * (self.dropped_records != 1)} (--strict-log refuses such a file)"
+            )
+            out += [f"    {line}" for line in self.damage]
         return out
 
 
 def ned_to_enu(p: Array) -> Array:
     """East-north-up positions ``(n, 3)`` of north-east-down ones ``(n, 3)``."""
-    return np.asarray(p, dtype=float) @ T_ENU_NED.T
+    enu: Array = np.asarray(p, dtype=float) @ T_ENU_NED.T
+    return enu
 
 
 def ned_frd_to_enu_flu(q: Array) -> Array:
@@ -288,6 +306,9 @@ def assemble(
         rejected_samples=p_rejected + a_rejected,
         time_origin_s=origin / rate,
         clock_offset_s=options.clock_offset_s,
+        dropped_bytes=streams.damage.bytes,
+        dropped_records=streams.damage.records,
+        damage=tuple(streams.damage.where),
     )
     refuse_empty(report)
     order = np.argsort(t[keep], kind="stable")

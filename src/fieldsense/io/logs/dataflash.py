@@ -11,14 +11,19 @@
   ArduPilot's temperature-sensor library (``AP_TemperatureSensor``: ``TimeUS, Instance,
   Temp``). A message with an instance column (``Instance``, ``I`` or ``C``) is filtered:
   the temperature to ``temperature_instance``, the others to 0.
-- Time: ``TimeUS`` (microseconds since boot).
+- Time: the message's ``TimeUS`` column (microseconds since boot, ArduPilot since 2015);
+  else ``T`` (milliseconds since boot: the GPS message of older firmware, whose ``TimeMS``
+  is the GPS time of week); else ``TimeMS`` (milliseconds since boot, older firmware).
+  Millisecond stamps become microsecond ticks, so messages of both kinds share one clock.
+  A message with none of these is refused, naming it.
 
-Binary logs are indexed by ``pymavlink`` (``DFReader_binary``: its record offsets, formats
-and field multipliers); the wanted messages are then decoded from the file with numpy in
-one go, with the same multipliers (tests compare with ``pymavlink``'s own messages). A binary
-log whose records do not tile the file exactly is refused: bytes that belong to no record
-(corrupt), or a last record cut off (truncated). Text logs are read message by message
-with ``DFReader_text``.
+Binary logs are first cut into whole records (:func:`~fieldsense.io.logs.resync.
+dataflash_records`): a cut-off last record or a damaged stretch is left out and counted
+(``LogOptions.strict`` refuses the log instead). The whole records are indexed by
+``pymavlink`` (``DFReader_binary``: its record offsets, formats and field multipliers); the
+wanted messages are then decoded with numpy in one go, with the same multipliers (tests
+compare with ``pymavlink``'s own messages). Text logs are read message by message with
+``DFReader_text``.
 """
 
 from __future__ import annotations
@@ -40,10 +45,13 @@ from fieldsense.errors import InputError
 from fieldsense.geometry.geodesy import GeodeticOrigin, geodetic_to_enu
 from fieldsense.io.logs.align import LogStreams, Stream, euler_ned_frd_to_enu_flu, ned_to_enu
 from fieldsense.io.logs.options import LogOptions
+from fieldsense.io.logs.resync import Damage, dataflash_records
 
 Records = dict[str, Array]
 
 US_PER_S = 1_000_000
+TIME_COLUMNS = (("TimeUS", 1), ("T", 1000), ("TimeMS", 1000))
+"""Time columns in order of preference and their microseconds per unit (module docstring)."""
 POSE_MESSAGE = "POS"
 ATTITUDE_MESSAGE = "ATT"
 TEMPERATURE_MESSAGE = "TEMP"
@@ -68,7 +76,7 @@ def read_dataflash(path: Path, options: LogOptions) -> LogStreams:
     names = [pose, attitude, temp]
     with path.open("rb") as fh:
         binary = fh.read(2) == b"\xa3\x95"
-    found = read_records(path, names, binary)
+    found, damage = read_records(path, names, binary, strict=options.strict)
     p = _instance(found[pose], 0)
     a = _instance(found[attitude], 0)
     r = _instance(found[temp], options.temperature_instance)
@@ -88,6 +96,7 @@ def read_dataflash(path: Path, options: LogOptions) -> LogStreams:
             _column(path, temp, r, field),
             f"{temp} (DataFlash, instance {options.temperature_instance}), field {field!r}",
         ),
+        damage=damage,
     )
 
 
@@ -98,7 +107,8 @@ def _position(path: Path, name: str, rec: Records, options: LogOptions) -> tuple
         fix = np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt) & ((lat != 0) | (lon != 0))
         if not fix.any():
             raise InputError(f"{path}: message {name!r} has no position fix")
-        first = int(np.argmax(fix & (rec["TimeUS"] == rec["TimeUS"][fix].min())))
+        ticks = _ticks(path, name, rec)
+        first = int(np.argmax(fix & (ticks == ticks[fix].min())))
         origin = options.geodetic_origin or (
             float(lat[first]),
             float(lon[first]),
@@ -136,8 +146,15 @@ def _column(path: Path, name: str, rec: Records, column: str) -> Array:
 
 
 def _ticks(path: Path, name: str, rec: Records) -> NDArray[np.int64]:
-    """The ``TimeUS`` column as int64 microseconds."""
-    return np.asarray(_column(path, name, rec, "TimeUS"), dtype=np.int64)
+    """The message's time (module docstring) as int64 microseconds since boot."""
+    for column, us in TIME_COLUMNS:
+        if column in rec:
+            return np.asarray(rec[column], dtype=np.int64) * us
+    raise InputError(
+        f"{path}: message {name!r} has no time column (TimeUS, T or TimeMS), so it cannot be "
+        f"placed on the log's clock; columns: {', '.join(rec)}; choose another message "
+        "(--pose-topic, --attitude-topic, --temperature-topic)"
+    )
 
 
 @contextlib.contextmanager
@@ -173,14 +190,14 @@ def _captured_output() -> Iterator[list[str]]:
 def _indexer() -> Any:
     """``DFReader_binary`` without its clock search.
 
-    Messages are timed here by their ``TimeUS`` column, never by ``pymavlink``'s clock, and
+    Messages are timed here by their time column, never by ``pymavlink``'s clock, and
     finding that clock reads every message of a log that has no GPS message (an indoor
     flight): about 17 s per million records, measured. The override keeps ``pymavlink``'s
     microsecond clock, the one it picks for modern logs.
     """
     from pymavlink.DFReader import DFReader_binary
 
-    class Indexer(DFReader_binary):
+    class Indexer(DFReader_binary):  # type: ignore[misc]
         def init_clock(self) -> None:
             self._rewind(keep_messages=True)
             self.init_clock_usec()
@@ -189,43 +206,64 @@ def _indexer() -> Any:
 
 
 def _open_binary(path: Path) -> Any:
-    """``pymavlink``'s binary reader of ``path``, refusing logs whose records do not tile it."""
-    with _captured_output() as said:
+    """``pymavlink``'s binary reader of ``path`` (a file of whole records)."""
+    with _captured_output():
         try:
-            reader = _indexer()(str(path))
+            return _indexer()(str(path))
         except Exception as exc:  # pymavlink raises bare Exception for bad formats
             text = str(exc).splitlines()
             problem = text[0] if text else type(exc).__name__
             raise InputError(f"{path}: not a readable DataFlash log ({problem})") from None
-    ends = [(o + f.len) for t, f in reader.formats.items() if reader.offsets[t]
-            for o in reader.offsets[t][-1:]]  # fmt: skip
-    covered = sum(len(reader.offsets[t]) * f.len for t, f in reader.formats.items())
-    size = int(reader.data_len)
-    if max(ends, default=0) > size:
-        reader.close()
-        raise InputError(f"{path}: truncated DataFlash log (the last record is cut off)")
-    if covered != size:
-        reader.close()
-        first = re.search(r"at (?:offset )?(\d+)", said[0] if said else "")
-        where = f", first at byte {first.group(1)}" if first else ""
+
+
+def _refuse_damage(path: Path, damage: Damage, size: int) -> None:
+    """``strict``: refuse a log with a cut-off tail or a damaged stretch, saying where."""
+    if not damage:
+        return
+    first = damage.where[0]
+    if len(damage.where) == 1 and first.endswith("cut-off last record"):
         raise InputError(
-            f"{path}: corrupt DataFlash log ({size - covered} bytes belong to no record{where})"
+            f"{path}: truncated DataFlash log (the last record is cut off: {first}); "
+            "without --strict-log the whole records are read"
         )
-    return reader
+    raise InputError(
+        f"{path}: corrupt DataFlash log ({damage.bytes} of {size} bytes in no whole record, "
+        f"first {first}); without --strict-log the whole records are read"
+    )
 
 
-def read_records(path: Path, names: list[str], binary: bool = True) -> dict[str, Records]:
+def read_records(
+    path: Path, names: list[str], binary: bool = True, *, strict: bool = False
+) -> tuple[dict[str, Records], Damage]:
     """The numeric columns of messages ``names`` of a binary (or a text) DataFlash log.
 
     Returns ``{name: {column: (n,) values}}``, values scaled as ``pymavlink`` scales them
-    (``L`` columns in degrees, ``c`` in units of the hundredths stored).
+    (``L`` columns in degrees, ``c`` in units of the hundredths stored), and what was left
+    out of a binary log (module docstring).
 
     Raises
     ------
     InputError
-        For a log that is not DataFlash, is truncated or corrupt, or lacks a message.
+        For a log that is not DataFlash, lacks a message, or (``strict``) has a cut-off tail
+        or a damaged stretch.
     """
-    return _read_binary(path, names) if binary else _read_text(path, names)
+    if not binary:
+        return _read_text(path, names), Damage()
+    data = path.read_bytes()
+    whole, damage = dataflash_records(data)
+    if strict:
+        _refuse_damage(path, damage, len(data))
+    if not whole:
+        raise InputError(f"{path}: not a DataFlash log (no whole record)")
+    if not damage:
+        return _read_binary(path, names), damage
+    with tempfile.TemporaryDirectory(prefix="fieldsense-") as tmp:
+        repaired = Path(tmp) / path.name
+        repaired.write_bytes(whole)
+        try:
+            return _read_binary(repaired, names), damage
+        except InputError as exc:
+            raise InputError(str(exc).replace(str(repaired), str(path))) from None
 
 
 def _read_binary(path: Path, names: list[str]) -> dict[str, Records]:

@@ -71,6 +71,12 @@ class LogOptions:
     local_origin
         ``(x, y, z)`` in metres of the area's origin in the log's local east-north-up frame;
         subtracted from every position. Default ``(0, 0, 0)``: the log's frame is the area's.
+    strict
+        Refuse a log with a cut-off tail or a damaged stretch instead of reading its whole
+        records and counting what was left out. Default False.
+    pose_frame
+        ROS ``/tf`` poses: ``(parent, child)`` frame ids; the pose is the child's frame in the
+        parent's, chained through ``/tf`` and ``/tf_static``. Default None (a pose topic).
     """
 
     pose_topic: str | None = None
@@ -85,6 +91,8 @@ class LogOptions:
     time_source: str = "header"
     geodetic_origin: tuple[float, float, float] | None = None
     local_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    strict: bool = False
+    pose_frame: tuple[str, str] | None = None
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.clock_offset_s):
@@ -106,6 +114,13 @@ class LogOptions:
                 f"log option temperature_instance must be >= 0, got {self.temperature_instance}"
             )
         _check_triple("local_origin", self.local_origin)
+        if self.pose_frame is not None and (
+            len(self.pose_frame) != 2 or not all(self.pose_frame) or len(set(self.pose_frame)) < 2
+        ):
+            raise InputError(
+                f"log option pose_frame must be two different frame ids PARENT:CHILD, "
+                f"got {self.pose_frame!r}"
+            )
         if self.geodetic_origin is not None:
             _check_triple("geodetic_origin", self.geodetic_origin)
             lat, lon, _ = self.geodetic_origin

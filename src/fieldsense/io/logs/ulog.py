@@ -12,8 +12,11 @@
   multi-instance ``temperature_instance``.
 - Time: each topic's ``timestamp`` (microseconds since boot).
 
-``pyulog`` skips what it cannot parse and prints warnings; here a cut-off message (a
-truncated file) or any corruption ``pyulog`` reports is refused.
+The file is first cut into its header and whole messages
+(:func:`~fieldsense.io.logs.resync.ulog_records`): a cut-off last message or a damaged
+stretch is left out, resynchronised by the message sizes, and counted (``LogOptions.strict``
+refuses the file instead). ``pyulog`` then reads the whole messages; anything it still
+reports as corrupt, or a message it finds cut, is refused.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import numpy as np
 from fieldsense.errors import InputError
 from fieldsense.io.logs.align import LogStreams, Stream, ned_frd_to_enu_flu, ned_to_enu
 from fieldsense.io.logs.options import LogOptions
+from fieldsense.io.logs.resync import Damage, ulog_records
 
 US_PER_S = 1_000_000
 POSE_TOPIC = "vehicle_local_position"
@@ -65,7 +69,7 @@ def read_ulog(path: Path, options: LogOptions) -> LogStreams:
     attitude = options.attitude_topic or ATTITUDE_TOPIC
     temp = options.temperature_topic or TEMPERATURE_TOPIC
     field = options.temperature_field or TEMPERATURE_FIELD
-    data = path.read_bytes()
+    data, damage = _whole(path, path.read_bytes(), options.strict)
     ulog = _parse(path, data, [pose, attitude, temp])
     p = _dataset(path, data, ulog, pose, 0)
     a = _dataset(path, data, ulog, attitude, 0)
@@ -85,7 +89,27 @@ def read_ulog(path: Path, options: LogOptions) -> LogStreams:
             _column(path, r, field),
             f"{temp} (ULog, instance {options.temperature_instance}), field {field!r}",
         ),
+        damage=damage,
     )
+
+
+def _whole(path: Path, data: bytes, strict: bool) -> tuple[bytes, Damage]:
+    """The header and whole messages of ``data``, and the damage (refused when ``strict``)."""
+    if not data.startswith(b"ULog"):
+        return data, Damage()  # not ULog: pyulog says so
+    whole, damage = ulog_records(data)
+    if strict and damage:
+        first = damage.where[0]
+        if len(damage.where) == 1 and first.endswith("cut-off last record"):
+            raise InputError(
+                f"{path}: truncated ULog file (the last message is cut off: {first}); "
+                "without --strict-log the whole messages are read"
+            )
+        raise InputError(
+            f"{path}: corrupt ULog file ({damage.bytes} of {len(data)} bytes in no whole "
+            f"message, first {first}); without --strict-log the whole messages are read"
+        )
+    return whole, damage
 
 
 def _parse(path: Path, data: bytes, names: list[str] | None) -> Any:
