@@ -190,9 +190,8 @@ def write_bag(
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
-    from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
+    store = typestore(ros)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     writer: Any = Writer1(path) if ros == 1 else Writer2(path, version=9, storage_plugin=plugin)
     serialize = store.serialize_ros1 if ros == 1 else store.serialize_cdr
@@ -207,10 +206,16 @@ def write_bag(
 
 
 def typestore(ros: int) -> Any:
-    """The ``rosbags`` typestore the bags of ``ros`` (1 or 2) are written with."""
+    """The ``rosbags`` typestore the bags of ``ros`` (1 or 2) are written with (one per ROS
+    version, so types registered for a test, such as ROS 1's ``tf2_msgs``, are kept)."""
     from rosbags.typesys import Stores, get_typestore
 
-    return get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
+    if ros not in _STORES:
+        _STORES[ros] = get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
+    return _STORES[ros]
+
+
+_STORES: dict[int, Any] = {}
 
 
 def as_f32(values: NDArray[np.float64]) -> NDArray[np.float64]:

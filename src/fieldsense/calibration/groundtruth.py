@@ -16,7 +16,8 @@ Pose
     down with the image's top toward +y is a half turn about x (``qw, qx, qy, qz = 0, 1, 0, 0``):
     image right is east, image top is north, as on a map.
 Projection
-    Pixel centres are undistorted with ``cv2.undistortPoints`` (iterated to convergence), the
+    Pixel centres are undistorted by OpenCV, iterated to convergence (``undistortPointsIter``
+    in OpenCV 4.8+, ``undistortPoints`` with criteria in OpenCV 5), the
     rays ``(x', y', 1)`` rotated into the world and intersected with z = 0; rays that do not
     point down never meet the ground and are dropped.
 Mosaic (decision)
@@ -45,7 +46,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -60,6 +61,7 @@ A320 = (320, 240, 25.0)
 MAX_SUPERSAMPLE = 8
 """Largest number of sub-pixels per pixel side when splatting (64 samples per pixel)."""
 UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2 COUNT + EPS: up to 100 iterations, 1e-12 px
+
 BLOCK = 1 << 20
 """Sub-pixels projected at a time when splatting (about 100 MB of work arrays)."""
 MIN_MARKERS = 4
@@ -123,8 +125,7 @@ class Camera:
         if not points.size:
             return np.zeros((0, 3))
         dist = np.asarray(self.distortion, dtype=np.float64)
-        xy = cv2.undistortPoints(points, self.matrix, dist, criteria=UNDISTORT_CRITERIA)
-        xy = xy.reshape(-1, 2)
+        xy = _undistort(cv2, points, self.matrix, dist).reshape(-1, 2)
         return np.column_stack([xy, np.ones(len(xy))])
 
     def pixel_centres(
@@ -416,3 +417,18 @@ class Correction:
         """The rotation's angle (deg)."""
         c = (np.trace(self.rotation) - 1) / 2
         return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _undistort(cv2: Any, points: Array, matrix: Array, dist: Array) -> Array:
+    """``undistortPoints`` iterated to :data:`UNDISTORT_CRITERIA`, in OpenCV 4.x and 5.x.
+
+    OpenCV 4 iterates in ``undistortPointsIter`` (its ``undistortPoints`` stops after five
+    iterations and takes no criteria); OpenCV 5 removed it and gave ``undistortPoints`` the
+    ``criteria`` argument. Both give normalised coordinates (no ``R``, no ``P``).
+    """
+    iterate = getattr(cv2, "undistortPointsIter", None)
+    if iterate is not None:
+        out = iterate(points, matrix, dist, None, None, UNDISTORT_CRITERIA)
+    else:
+        out = cv2.undistortPoints(points, matrix, dist, criteria=UNDISTORT_CRITERIA)
+    return np.asarray(out, dtype=np.float64)

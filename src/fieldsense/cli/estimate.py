@@ -74,11 +74,33 @@ def read_inputs(
     table, report = read_log(readings, log, area=area)
     if len(table) == 0:
         raise InputError(f"{readings}: no usable readings ({'; '.join(report.lines())})")
+    refuse_below_ground(table, readings, report.format)
     truth_values = read_field(truth, area=area)[0] if truth is not None else None
     if nodes is not None:
         ids, poses = read_nodes(nodes, area)
         table = with_node_poses(table, ids, poses, str(nodes))
     return table, report.lines(), truth_values
+
+
+def refuse_below_ground(table: ReadingsTable, readings: Path, kind: str) -> None:
+    """Refuse mobile readings at or below the ground (z <= 0), naming the first one, its
+    time and height, and the option that moves a log's heights onto the ground."""
+    mobile = np.flatnonzero(table.node == "")
+    low = mobile[~(table.position[mobile, 2] > 0)]
+    if not low.size:
+        return
+    i = int(low[0])
+    fix = (
+        "the file's z must be the height above the ground"
+        if kind == "csv"
+        else "if the log's heights are above another level (say the take-off point or mean sea "
+        "level), give the ground's position in the log's frame with --local-origin X Y Z"
+    )
+    raise InputError(
+        f"{readings}: reading {i} (t = {table.t[i]:.3f} s) has the sensor at "
+        f"z = {table.position[i, 2]:.3f} m, not above the ground (z > 0); {low.size} of "
+        f"{mobile.size} mobile readings are not; {fix}"
+    )
 
 
 def score_from_files(

@@ -185,8 +185,13 @@ def _intersect(position: Array, rays: Array, weight: Array) -> Footprint:
     """Ground points of ``rays (n, q, 3)`` from ``position (n, 3)``; rays missing z = 0 drop."""
     dz = rays[..., 2]
     hits = dz < -1e-12
-    if np.any(position[:, 2] <= 0):
-        raise ValueError("sensor positions must be above the ground (z > 0)")
+    low = np.flatnonzero(~(position[:, 2] > 0))
+    if low.size:
+        i = int(low[0])
+        raise ValueError(
+            f"reading {i}: the sensor is at z = {position[i, 2]:.6g} m, not above the ground "
+            f"(z > 0); {low.size} of {position.shape[0]} readings are not"
+        )
     scale = np.where(hits, -position[:, None, 2] / np.where(hits, dz, -1.0), 0.0)
     points = position[:, None, :2] + scale[..., None] * rays[..., :2]
     w = np.where(hits, weight, 0.0)

@@ -11,6 +11,8 @@ package (REP 103: world east-north-up, body forward-left-up), so poses are taken
   given too.
 - Topics: the option names one, or else the only topic of a supported type is used; none,
   several, or an unknown name are refused with the candidates or the topics present.
+- Or, with ``pose_frame``, the pose of a frame chained through ``/tf`` and ``/tf_static``
+  (``tf2_msgs/TFMessage``; :mod:`fieldsense.io.logs.tf`).
 - Time: ``header.stamp`` (option ``time_source='header'``, the default) or the bag's receive
   time (``'receive'``); messages without a header always use the receive time. Ticks are
   nanoseconds.
@@ -121,6 +123,8 @@ def read_bag(path: Path, options: LogOptions) -> LogStreams:
 def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams:
     """Read the chosen topics of an open ``AnyReader``."""
     topics = {name: str(info.msgtype) for name, info in reader.topics.items()}
+    if options.pose_frame is not None:
+        return _read_tf(reader, path, options, kind, topics)
     pose_topic = _choose(path, topics, options.pose_topic, POSE_TYPES, "pose")
     any_type = options.temperature_field is not None
     temp_topic = _choose(
@@ -161,6 +165,57 @@ def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams
         ticks_per_s=NS_PER_S,
         position=Stream(ticks, poses[:, :3], pose_source),
         attitude=Stream(ticks, poses[:, 3:], pose_source),
+        temperature=Stream(
+            np.asarray(temp_t, dtype=np.int64),
+            np.asarray(temp_v, dtype=float),
+            f"{temp_topic} ({topics[temp_topic]}), field {field!r}",
+        ),
+    )
+
+
+def _read_tf(
+    reader: Any, path: Path, options: LogOptions, kind: str, topics: Mapping[str, str]
+) -> LogStreams:
+    """The pose of ``options.pose_frame`` chained through the bag's ``TFMessage`` topics."""
+    from fieldsense.io.logs.tf import TF_TYPE, TfTree, chained_pose, is_static_topic
+
+    assert options.pose_frame is not None
+    if options.pose_topic is not None:
+        raise InputError(
+            f"{path}: --pose-frame takes the poses from /tf; the pose topic option "
+            f"({options.pose_topic!r}) does not apply"
+        )
+    tf_topics = sorted(t for t, m in topics.items() if m == TF_TYPE)
+    if not tf_topics:
+        present = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
+        raise InputError(f"{path}: no /tf topic (tf2_msgs/TFMessage) in the bag; topics: {present}")
+    any_type = options.temperature_field is not None
+    temp_topic = _choose(
+        path, topics, options.temperature_topic, TEMPERATURE_TYPES, "temperature", any_type
+    )
+    field = options.temperature_field or TEMPERATURE_TYPES[topics[temp_topic]]
+    header = options.time_source == "header"
+    tree = TfTree()
+    temp_t: list[int] = []
+    temp_v: list[float] = []
+    wanted = [c for c in reader.connections if c.topic in (*tf_topics, temp_topic)]
+    for connection, received, raw in reader.messages(connections=wanted):
+        msg = reader.deserialize(raw, connection.msgtype)
+        if connection.topic == temp_topic:
+            temp_t.append(_stamp(msg, received) if header else received)
+            temp_v.append(_field(path, temp_topic, topics[temp_topic], msg, field))
+        else:
+            tree.add(msg, received, is_static_topic(connection.topic), header)
+    if not temp_t:
+        raise InputError(f"{path}: topic {temp_topic!r} has no messages")
+    ticks, position, quat = chained_pose(path, tree, options.pose_frame)
+    parent, child = options.pose_frame
+    source = f"frame {child!r} in {parent!r} chained through {', '.join(tf_topics)}"
+    return LogStreams(
+        format=kind,
+        ticks_per_s=NS_PER_S,
+        position=Stream(ticks, position, source),
+        attitude=Stream(ticks, quat, source),
         temperature=Stream(
             np.asarray(temp_t, dtype=np.int64),
             np.asarray(temp_v, dtype=float),
