@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-oldest-opencv lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,15 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/pytest src tests
 
+# The lowest OpenCV that pyproject allows (4.8; its wheels need numpy 1.x), in its own venv.
+OLDEST := .venv-opencv48
+test-oldest-opencv:
+	$(PYTHON) -m venv $(OLDEST)
+	$(OLDEST)/bin/pip install --quiet "opencv-python-headless==4.8.1.78" "numpy>=1.26,<2" \
+		"scipy>=1.14,<1.16" "pandas<2.3" "xarray>=2024.1,<2025" "netCDF4>=1.6" \
+		"tifffile>=2023.1" "matplotlib>=3.8" "pytest>=8"
+	PYTHONPATH=src $(OLDEST)/bin/python -m pytest tests/test_groundtruth.py -q -p no:cacheprovider
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_study.py
@@ -29,4 +38,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scoring.py --bag
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(OLDEST) out .pytest_cache .mypy_cache .ruff_cache

@@ -14,7 +14,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from fieldsense._typing import Progress
     from fieldsense.config import Config
+    from fieldsense.geometry.geodesy import GeodeticOrigin
     from fieldsense.io.logs import LogOptions
 
 EPILOG = "Units: metres, seconds, degC. `fieldsense config` prints every key with its unit."
@@ -159,3 +163,55 @@ def _frame_pair(text: str) -> tuple[str, str]:
     if not sep or not parent or not child or ":" in child:
         raise InputError(f"--pose-frame {text}: expected PARENT:CHILD, say map:ir_sensor")
     return parent, child
+
+
+def add_origin_option(c: argparse.ArgumentParser) -> None:
+    """``--origin LAT,LON,ALT``: the geodetic position of the area's corner, for GIS outputs."""
+    c.add_argument(
+        "--origin",
+        metavar="LAT,LON,ALT",
+        help="WGS 84 latitude, longitude (deg) and altitude (m) of the area's corner (0, 0): "
+        "the outputs then carry its CRS (a local transverse Mercator, x east, y north)",
+    )
+
+
+def origin_of(args: argparse.Namespace) -> GeodeticOrigin | None:
+    """The ``--origin`` the command line gave, or None."""
+    if getattr(args, "origin", None) is None:
+        return None
+    from fieldsense.io.missions import parse_origin
+
+    return parse_origin(args.origin)
+
+
+def add_quiet_option(c: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress bar."""
+    c.add_argument("--quiet", action="store_true", help="no progress bar on standard error")
+
+
+@contextlib.contextmanager
+def progress_bar(args: argparse.Namespace, what: str) -> Iterator[Progress | None]:
+    """A ``progress(done, total)`` callback drawing a tqdm bar on standard error, or None
+    (no bar) with ``--quiet``, when standard error is not a terminal, or without tqdm."""
+    import sys
+
+    if getattr(args, "quiet", False) or not sys.stderr.isatty():
+        yield None
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        yield None
+        return
+    bar = tqdm(desc=what, total=0, file=sys.stderr, leave=False, dynamic_ncols=True)
+
+    def update(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.reset(total=total)
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield update
+    finally:
+        bar.close()

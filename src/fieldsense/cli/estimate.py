@@ -16,7 +16,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fieldsense._version import __version__
-from fieldsense.cli.common import add_log_options, command, load_config, log_options
+from fieldsense.cli.common import (
+    add_log_options,
+    add_origin_option,
+    add_quiet_option,
+    command,
+    load_config,
+    log_options,
+    origin_of,
+    progress_bar,
+)
 from fieldsense.config import Config, render
 from fieldsense.errors import InputError
 from fieldsense.evaluation.metrics import rmse
@@ -25,6 +34,8 @@ from fieldsense.gp.posterior import Estimate
 from fieldsense.gp.prior import area_from_config, prior_from_config
 
 if TYPE_CHECKING:
+    from fieldsense._typing import Progress
+    from fieldsense.geometry.geodesy import GeodeticOrigin
     from fieldsense.io.logs import LogOptions
     from fieldsense.io.readings import ReadingsTable
 
@@ -63,15 +74,17 @@ def read_inputs(
     nodes: Path | None,
     truth: Path | None,
     log: LogOptions | None,
+    values: Path | None = None,
 ) -> tuple[ReadingsTable, list[str], Array | None]:
-    """The readings (static poses from ``nodes`` when given), their report, and the truth."""
+    """The readings (static poses from ``nodes`` when given; values from the ``values`` CSV
+    when given), their report, and the truth."""
     from fieldsense.evaluation.scoring import with_node_poses
     from fieldsense.io.logs import read_log
     from fieldsense.io.rasters import read_field
     from fieldsense.io.tables import read_nodes
 
     area = area_from_config(cfg)
-    table, report = read_log(readings, log, area=area)
+    table, report = read_log(readings, log, area=area, values=values)
     if len(table) == 0:
         raise InputError(f"{readings}: no usable readings ({'; '.join(report.lines())})")
     refuse_below_ground(table, readings, report.format)
@@ -112,6 +125,7 @@ def score_from_files(
     nodes: Path | None = None,
     log: LogOptions | None = None,
     start: float | None = None,
+    values: Path | None = None,
 ) -> list[str]:
     """``estimate --out DIR/``: score a flight over time.
 
@@ -119,7 +133,7 @@ def score_from_files(
     """
     from fieldsense.evaluation.scoring import score_flight
 
-    table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log)
+    table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log, values)
     assert truth_values is not None
     score = score_flight(
         cfg,
@@ -141,16 +155,24 @@ def estimate_from_files(
     nodes: Path | None = None,
     truth: Path | None = None,
     log: LogOptions | None = None,
+    origin: GeodeticOrigin | None = None,
+    progress: Progress | None = None,
+    values: Path | None = None,
 ) -> EstimateResult:
-    """Read, fuse, predict and write; see the module docstring."""
+    """Read, fuse, predict and write; see the module docstring.
+
+    ``origin``: the WGS 84 position of the area's corner, written as the file's grid mapping;
+    ``progress(readings conditioned on, readings)``; ``values``: a ``t,value`` CSV of
+    readings logged apart from the poses of the ``readings`` log.
+    """
     from fieldsense.io.rasters import write_fields
 
     area = area_from_config(cfg)
-    table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log)
+    table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log, values)
     obs = observations(table.poses(), table.value, cfg, str(readings))
     lower, upper = extent([obs.footprint], area)
     order = np.argsort(table.t, kind="stable")
-    post = condition_in_chunks(prior_from_config(cfg, lower, upper), obs[order])
+    post = condition_in_chunks(prior_from_config(cfg, lower, upper), obs[order], progress)
     est = post.predict(area)
     score = rmse(est.mean, truth_values) if truth_values is not None else None
     variables = {"mean": est.mean, "std": est.std}
@@ -167,7 +189,7 @@ def estimate_from_files(
     }
     if score is not None:
         attrs["rmse_degC"] = score
-    write_fields(out, area, variables, attrs=attrs)
+    write_fields(out, area, variables, attrs=attrs, origin=origin)
     return EstimateResult(est, report, type(post).__name__, score, out)
 
 
@@ -206,6 +228,15 @@ def _options(c: argparse.ArgumentParser) -> None:
         metavar="S",
         help="scoring: time (s) of the first evaluation (default: the first mobile reading)",
     )
+    c.add_argument(
+        "--values",
+        type=Path,
+        metavar="CSV",
+        help="readings logged apart from the poses: a CSV with t (s, on the --readings log's "
+        "clock, shifted by --clock-offset) and value (degC); --readings then gives the poses",
+    )
+    add_origin_option(c)
+    add_quiet_option(c)
     add_log_options(c)
 
 
@@ -220,6 +251,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out.endswith(("/", os.sep)) or out.is_dir():
         if args.truth is None:
             raise InputError(f"--truth: scoring into the folder {out} needs the truth field")
+        if args.origin is not None:
+            raise InputError("--origin: only for an output NetCDF file (--out FILE.nc)")
         lines = score_from_files(
             cfg,
             args.readings,
@@ -228,13 +261,25 @@ def run(args: argparse.Namespace) -> int:
             nodes=args.nodes,
             log=log_options(args),
             start=args.start,
+            values=args.values,
         )
     else:
         if args.start is not None:
             raise InputError("--start: only for scoring into a folder (--out DIR/)")
-        lines = estimate_from_files(
-            cfg, args.readings, out, nodes=args.nodes, truth=args.truth, log=log_options(args)
-        ).lines()
+        log, origin = log_options(args), origin_of(args)
+        with progress_bar(args, "estimate: readings") as progress:
+            result = estimate_from_files(
+                cfg,
+                args.readings,
+                out,
+                nodes=args.nodes,
+                truth=args.truth,
+                log=log,
+                origin=origin,
+                progress=progress,
+                values=args.values,
+            )
+        lines = result.lines()
     for line in lines:
         print(line)
     return 0

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from fieldsense.cli.common import command, load_config
+from fieldsense.cli.common import add_quiet_option, command, load_config, progress_bar
 from fieldsense.errors import InputError
 
 HELP = "place static nodes by lazy greedy mutual information"
@@ -17,6 +17,7 @@ def add_parser(sub: Any) -> None:
     c = command(sub, "place", HELP)
     c.add_argument("--count", type=int, help="number of nodes (default: [static].count)")
     c.add_argument("--out", type=Path, required=True, help="nodes CSV: node,x,y,z,mi_gain")
+    add_quiet_option(c)
     c.set_defaults(func=run)
 
 
@@ -30,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
     n = len(static_candidates(cfg))
     if not 0 <= count <= n:
         raise InputError(f"--count: must be between 0 and the {n} candidate poses, got {count}")
-    placement = place_static(cfg, count)
+    with progress_bar(args, "place: nodes") as progress:
+        placement = place_static(cfg, count, progress=progress)
     ids = [f"s{i + 1}" for i in range(count)]
     write_nodes(args.out, ids, placement.poses, placement.gains)
     print(

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from fieldsense.cli.common import command, load_config
+from fieldsense.cli.common import add_quiet_option, command, load_config, progress_bar
 from fieldsense.errors import InputError
 
 HELP = "plan the mobile node's path and write its waypoints"
@@ -74,6 +74,7 @@ def _options(c: argparse.ArgumentParser) -> None:
         action="store_true",
         help="no NAV_TAKEOFF item (the vehicle is already airborne)",
     )
+    add_quiet_option(c)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -98,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
         firmware=args.firmware,
     )
     nodes = read_nodes(args.nodes, area_from_config(cfg))[1] if args.nodes else None
-    mission = plan_mission(cfg, args.planner, nodes)
+    with progress_bar(args, f"plan ({args.planner}): steps") as progress:
+        mission = plan_mission(cfg, args.planner, nodes, progress=progress)
     plan = mission.plan
     write_mission(args.out, plan.t, plan.path, origin, fmt, options=options)
     length = float(np.sum(np.linalg.norm(np.diff(plan.path, axis=0), axis=1)))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fieldsense._typing import Array
+from fieldsense._typing import Array, Progress
 from fieldsense.config import Config
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
@@ -43,8 +43,13 @@ def extent(parts: list[Footprint], area: Area) -> tuple[Array, Array]:
     return lower - 1e-6, upper + 1e-6
 
 
-def condition_in_chunks(post: Posterior, obs: Readings) -> Posterior:
-    """``post`` conditioned on ``obs`` in order, :data:`CHUNK` readings per update."""
+def condition_in_chunks(
+    post: Posterior, obs: Readings, progress: Progress | None = None
+) -> Posterior:
+    """``post`` conditioned on ``obs`` in order, :data:`CHUNK` readings per update;
+    ``progress(readings done, readings)`` after each update."""
     for k in range(0, len(obs), CHUNK):
         post = post.condition(obs[k : k + CHUNK])
+        if progress is not None:
+            progress(min(k + CHUNK, len(obs)), len(obs))
     return post

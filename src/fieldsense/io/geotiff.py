@@ -3,10 +3,12 @@
 One band per variable, named by its band description, with a ``units`` tag per band; global
 tags carry ``fieldsense_version`` and what the caller passes. Pixels are the area's grid
 cells, float32, NaN for no data (also the declared nodata value). The frame is the local
-metric one of fieldsense: x east and y north in metres from the area's corner, and no CRS is
-written (a geodetic origin is not part of the grid). GeoTIFF rows run from the north, so
-row 0 of the file is the largest y; :func:`read_geotiff` flips back to fieldsense's order
-(row 0 at the smallest y). Files are written into a temporary file renamed over the target.
+metric one of fieldsense: x east and y north in metres from the area's corner. Without a
+geodetic origin no CRS is written; with one (``--origin``), the CRS is the local transverse
+Mercator of :mod:`fieldsense.io.crs`, whose easting and northing are x and y. GeoTIFF rows
+run from the north, so row 0 of the file is the largest y; :func:`read_geotiff` flips back
+to fieldsense's order (row 0 at the smallest y). Files are written into a temporary file
+renamed over the target.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from fieldsense._typing import Array
 from fieldsense._version import __version__
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
+from fieldsense.geometry.geodesy import GeodeticOrigin
 from fieldsense.io.tables import PathLike, atomic_path
 
 
@@ -31,6 +34,7 @@ def write_geotiff(
     *,
     units: Mapping[str, str] | None = None,
     tags: Mapping[str, str] | None = None,
+    origin: GeodeticOrigin | None = None,
 ) -> None:
     """Write fields ``(ny, nx)`` on ``area``'s grid as bands of a GeoTIFF, atomically.
 
@@ -46,6 +50,9 @@ def write_geotiff(
         Band name to units for bands not in degC.
     tags
         Extra global tags (strings).
+    origin
+        WGS 84 position of the area's corner ``(0, 0)``: the file then carries the CRS of
+        :func:`fieldsense.io.crs.local_crs`.
 
     Raises
     ------
@@ -76,6 +83,12 @@ def write_geotiff(
         "driver": "GTiff", "height": ny, "width": nx, "count": len(bands), "dtype": "float32",
         "nodata": np.nan, "transform": Affine(res, 0.0, 0.0, 0.0, -res, ny * res),
     }  # fmt: skip
+    if origin is not None:
+        from rasterio.crs import CRS
+
+        from fieldsense.io.crs import local_crs
+
+        profile["crs"] = CRS.from_wkt(local_crs(origin).to_wkt())
     with atomic_path(path) as tmp, rasterio.open(tmp, "w", **profile) as dst:
         for i, (var, a) in enumerate(bands, start=1):
             dst.write(a, i)

@@ -7,6 +7,15 @@ unless told otherwise). Global attributes carry what the caller passes (the conf
 text, say) and ``fieldsense_version``. Files are written with the ``netcdf4`` engine (NetCDF-4
 format) into a temporary file renamed over the target when complete.
 
+The attributes follow CF-1.8 (``Conventions``): a ``long_name`` on every variable, a
+``standard_name`` where CF has one (``projection_x_coordinate`` and
+``projection_y_coordinate`` with ``axis`` X and Y; ``surface_temperature`` for a field in
+degC, the infrared sensor's quantity, and ``surface_temperature standard_error`` for its
+posterior std), ``units``, and a ``history`` line. Times are seconds from the first reading,
+with no calendar epoch, so they carry ``long_name`` and ``units`` only. With a geodetic
+origin the variables name a grid mapping ``crs`` (:mod:`fieldsense.io.crs`, with
+``crs_wkt``), which GDAL and QGIS read as the file's CRS.
+
 Decisions: :func:`read_field` reads one 2-D variable. It accepts coordinates in decreasing
 order (as some GIS tools write ``y``) and flips the array so that row 0 is at the smallest
 ``y``, as everywhere in fieldsense; any other order is refused.
@@ -15,6 +24,7 @@ order (as some GIS tools write ``y``) and flips the array so that row 0 is at th
 from __future__ import annotations
 
 from collections.abc import Mapping
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -23,6 +33,7 @@ from numpy.typing import ArrayLike
 from fieldsense._version import __version__
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
+from fieldsense.geometry.geodesy import GeodeticOrigin
 from fieldsense.io.tables import PathLike, atomic_path
 
 if TYPE_CHECKING:
@@ -33,6 +44,21 @@ from fieldsense._typing import Array
 COORD_TOL = 1e-6
 """Largest difference (m) between a file's coordinates and the area's cell centres."""
 DEFAULT_NAMES = ("truth", "mean")
+CONVENTIONS = "CF-1.8"
+LONG_NAMES = {
+    "truth": "true field",
+    "mean": "posterior mean of the field",
+    "std": "posterior standard deviation of the field",
+    "error": "posterior mean minus the true field",
+    "count": "number of image pixels averaged in the cell",
+}
+"""``long_name`` of the variables fieldsense writes (others: their own name)."""
+STANDARD_NAMES = {
+    "truth": "surface_temperature",
+    "mean": "surface_temperature",
+    "std": "surface_temperature standard_error",
+}
+"""CF standard names, used when the variable is in degC (CF standard name table v84)."""
 
 
 def write_fields(
@@ -43,6 +69,7 @@ def write_fields(
     time: ArrayLike | None = None,
     attrs: Mapping[str, str | float | np.number[Any]] | None = None,
     units: Mapping[str, str] | None = None,
+    origin: GeodeticOrigin | None = None,
 ) -> None:
     """Write fields on ``area``'s grid to a NetCDF file, atomically.
 
@@ -60,6 +87,9 @@ def write_fields(
         Global attributes, strings or numbers.
     units
         Name to units for variables not in degC (``std`` in degC, a variance in degC^2).
+    origin
+        WGS 84 position of the area's corner ``(0, 0)``: the file then carries the grid
+        mapping of :func:`fieldsense.io.crs.local_crs`.
 
     Raises
     ------
@@ -68,6 +98,12 @@ def write_fields(
         number, or a file that cannot be written; ``path`` is then left as it was.
     """
     ds = _dataset(str(path), area, variables, time, attrs or {}, units or {})
+    if origin is not None:
+        from fieldsense.io.crs import grid_mapping
+
+        ds["crs"] = ((), np.int32(0), grid_mapping(origin))
+        for var in variables:
+            ds[var].attrs["grid_mapping"] = "crs"
     with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine="netcdf4", encoding=_encoding(ds))
 
@@ -86,15 +122,19 @@ def _dataset(
         raise InputError(f"{name}: no variables to write")
     grid = area.shape
     coords: dict[str, Any] = {
-        "x": ("x", area.x, {"units": "m", "long_name": "x (east) of the cell centre"}),
-        "y": ("y", area.y, {"units": "m", "long_name": "y (north) of the cell centre"}),
+        "x": ("x", area.x, _axis("x (east) of the cell centre", "X")),
+        "y": ("y", area.y, _axis("y (north) of the cell centre", "Y")),
     }
     times = None
     if time is not None:
         times = np.asarray(time, dtype=float)
         if times.ndim != 1 or not np.all(np.isfinite(times)):
             raise InputError(f"{name}: time must be a 1-D array of finite seconds")
-        coords["time"] = ("time", times, {"units": "s", "long_name": "time"})
+        coords["time"] = (
+            "time",
+            times,
+            {"units": "s", "long_name": "time since the first reading"},
+        )
     data: dict[str, Any] = {}
     for var, values in variables.items():
         a = np.asarray(values, dtype=float)
@@ -110,15 +150,33 @@ def _dataset(
                 f"{name}: variable {var!r} has shape {a.shape}; the area's grid "
                 f"needs {grid} (y, x){also}"
             )
-        data[var] = (dims, a, {"units": str(units.get(var, "degC"))})
+        data[var] = (dims, a, _variable_attrs(var, str(units.get(var, "degC"))))
     unknown = sorted(set(units) - set(data))
     if unknown:
         raise InputError(f"{name}: units given for unknown variables {', '.join(unknown)}")
     return xr.Dataset(data, coords=coords, attrs=_attrs(name, attrs))
 
 
+def _axis(long_name: str, axis: str) -> dict[str, str]:
+    standard = f"projection_{axis.lower()}_coordinate"
+    return {"units": "m", "long_name": long_name, "standard_name": standard, "axis": axis}
+
+
+def _variable_attrs(var: str, units: str) -> dict[str, str]:
+    """``units``, ``long_name`` and, for a field in degC, the CF ``standard_name``."""
+    out = {"units": units, "long_name": LONG_NAMES.get(var, var)}
+    if units == "degC" and var in STANDARD_NAMES:
+        out["standard_name"] = STANDARD_NAMES[var]
+    return out
+
+
 def _attrs(name: str, attrs: Mapping[str, Any]) -> dict[str, str | int | float]:
-    out: dict[str, str | int | float] = {"fieldsense_version": __version__}
+    stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    out: dict[str, str | int | float] = {
+        "Conventions": CONVENTIONS,
+        "history": f"{stamp} written by fieldsense {__version__}",
+        "fieldsense_version": __version__,
+    }
     for key, value in attrs.items():
         if isinstance(value, bool | np.bool_) or not isinstance(
             value, str | int | float | np.integer | np.floating

@@ -6,10 +6,11 @@ along it -> estimate. Only this module and the command line know planners by nam
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from fieldsense._typing import Array
+from fieldsense._typing import Array, Progress
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.posterior import Posterior
@@ -44,14 +45,18 @@ def static_candidates(cfg: Config) -> Poses:
 
 
 def place_static(
-    cfg: Config, count: int | None = None, prior: Posterior | None = None
+    cfg: Config,
+    count: int | None = None,
+    prior: Posterior | None = None,
+    progress: Progress | None = None,
 ) -> Placement:
-    """Greedy-MI placement of ``count`` (default ``static.count``) static nodes."""
+    """Greedy-MI placement of ``count`` (default ``static.count``) static nodes;
+    ``progress(nodes placed, count)``."""
     prior = prior_from_config(cfg) if prior is None else prior
     poses = static_candidates(cfg)
     sensor = sensor_from_config(cfg)
     n = cfg.static.count if count is None else count
-    return place(prior, poses, observe(sensor, poses), n)
+    return place(prior, poses, observe(sensor, poses), n, progress=progress)
 
 
 def static_readings(cfg: Config, poses: Poses) -> Readings:
@@ -78,15 +83,39 @@ class Mission:
     mobile: Readings
 
 
-def plan_mission(cfg: Config, planner: str, nodes: Poses | None = None) -> Mission:
-    """Place static nodes (or take ``nodes``), then plan the mobile path."""
+def plan_mission(
+    cfg: Config, planner: str, nodes: Poses | None = None, progress: Progress | None = None
+) -> Mission:
+    """Place static nodes (or take ``nodes``), then plan the mobile path.
+
+    ``progress(steps done, steps)``: the steps are the nodes to place, then the planner's
+    decisions.
+    """
     prior = prior_from_config(cfg)
     placement = None
+    placing = 0
     if nodes is None:
-        placement = place_static(cfg, prior=prior)
+        placing = cfg.static.count
+
+        def placed(done: int, total: int) -> None:
+            if progress is not None:
+                progress(done, total + _decisions(cfg))
+
+        placement = place_static(cfg, prior=prior, progress=placed)
         nodes = placement.poses
     static = static_readings(cfg, nodes)
     prob = problem(cfg, prior.condition(static))
-    plan = make_planner(planner).plan(prob)
+
+    def decided(done: int, total: int) -> None:
+        if progress is not None:
+            progress(placing + done, placing + total)
+
+    plan = make_planner(planner).plan(prob, progress=decided)
     times, mobile = plan.readings(prob.sensor, prob.rate)
     return Mission(placement, static, plan, times, mobile)
+
+
+def _decisions(cfg: Config) -> int:
+    """Decisions of a greedy planner over the budget (the grid planner makes none)."""
+    p = cfg.platform
+    return math.ceil(p.budget_s / p.decision_period_s - 1e-9)

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_triangular
 
-from fieldsense._typing import Array
+from fieldsense._typing import Array, Progress
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.posterior import Posterior
 from fieldsense.planning.information import TIE_NATS
@@ -75,8 +75,10 @@ def place(
     candidates: Readings,
     count: int,
     criterion: Literal["mi", "entropy"] = "mi",
+    progress: Progress | None = None,
 ) -> Placement:
-    """Choose ``count`` of the candidate ``poses`` (whose readings are ``candidates``).
+    """Choose ``count`` of the candidate ``poses`` (whose readings are ``candidates``);
+    ``progress(nodes placed, count)`` after each node.
 
     Gains within :data:`~fieldsense.planning.information.TIE_NATS` of the best are ties, broken
     to the
@@ -128,6 +130,8 @@ def place(
         if criterion == "mi":
             prec = _remove(prec, pick)
         gains.append(value)
+        if progress is not None:
+            progress(len(chosen), count)
     idx = np.array(chosen, dtype=np.intp)
     return Placement(idx, poses[idx], np.array(gains), float(np.sum(gains)), evaluations)
 

@@ -29,7 +29,7 @@ Examples
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -100,7 +100,11 @@ def log_format(path: Path) -> str:
 
 
 def read_log(
-    path: PathLike, options: LogOptions | None = None, *, area: Area | None = None
+    path: PathLike,
+    options: LogOptions | None = None,
+    *,
+    area: Area | None = None,
+    values: PathLike | None = None,
 ) -> tuple[ReadingsTable, LogReport]:
     """Read a flight log (any format of the module docstring) into the readings table.
 
@@ -113,6 +117,9 @@ def read_log(
         :class:`LogOptions` ``()``.
     area
         When given, readings whose ``(x, y)`` (m) lies outside it are dropped and counted.
+    values
+        A ``t,value`` CSV file of readings logged apart from the poses
+        (:mod:`fieldsense.io.logs.values`); the log then gives only the poses.
 
     Returns
     -------
@@ -129,23 +136,36 @@ def read_log(
     where = Path(path)
     kind = log_format(where)
     if kind == "csv":
+        if values is not None:
+            raise InputError(
+                f"{path}: a readings CSV file has its own values; --values needs a flight log "
+                "(bag, ULog, DataFlash) for the poses"
+            )
         return _read_csv(where, options, area)
-    return assemble(_streams(where, kind, options), options, str(path), area)
+    if values is None:
+        return assemble(_streams(where, kind, options), options, str(path), area)
+    from fieldsense.io.logs.values import read_values
+
+    streams = _streams(where, kind, options, temperature=False)
+    readings, missing = read_values(Path(values), streams.ticks_per_s)
+    joined = replace(streams, temperature=readings, missing=missing)
+    return assemble(joined, options, str(path), area)
 
 
-def _streams(path: Path, kind: str, options: LogOptions) -> LogStreams:
-    """The streams of a log of format ``kind`` (readers imported lazily)."""
+def _streams(path: Path, kind: str, options: LogOptions, temperature: bool = True) -> LogStreams:
+    """The streams of a log of format ``kind`` (readers imported lazily); without
+    ``temperature``, an empty readings stream."""
     if kind in ("rosbag1", "rosbag2"):
         from fieldsense.io.logs.rosbag import read_bag
 
-        return read_bag(path, options)
+        return read_bag(path, options, temperature)
     if kind == "ulog":
         from fieldsense.io.logs.ulog import read_ulog
 
-        return read_ulog(path, options)
+        return read_ulog(path, options, temperature)
     from fieldsense.io.logs.dataflash import read_dataflash
 
-    return read_dataflash(path, options)
+    return read_dataflash(path, options, temperature)
 
 
 def _read_csv(

@@ -80,6 +80,11 @@ class Stream:
     source: str
 
 
+def no_stream() -> Stream:
+    """An empty readings stream, for a log whose readings come from a separate file."""
+    return Stream(np.zeros(0, dtype=np.int64), np.zeros(0), "none")
+
+
 @dataclass(frozen=True)
 class LogStreams:
     """What a log reader found: three streams on one clock of ``ticks_per_s`` ticks a second,
@@ -91,6 +96,8 @@ class LogStreams:
     attitude: Stream
     temperature: Stream
     damage: Damage = field(default_factory=Damage)
+    missing: int = 0
+    """Readings without a time (a separate values file's empty cells), dropped."""
 
 
 @dataclass(frozen=True)
@@ -108,7 +115,7 @@ class LogReport:
     read, kept
         Readings in the log and in the table.
     dropped_missing
-        CSV only: rows with an empty or NaN cell.
+        CSV files (readings, or a separate values file): rows with an empty or NaN cell.
     dropped_value
         Readings that are NaN or outside ``[min_c, max_c]`` degC.
     dropped_no_pose
@@ -297,6 +304,7 @@ def assemble(
         sources=tuple(f"{k}: {getattr(streams, k).source}" for k in STREAMS),
         read=int(value.size),
         kept=int(keep.size),
+        dropped_missing=streams.missing,
         dropped_value=int((~valid).sum()),
         dropped_no_pose=int((valid & (status == OUTSIDE)).sum()),
         dropped_pose_gap=int((valid & (status == GAP)).sum()),

@@ -34,6 +34,7 @@ import re
 import sys
 import tempfile
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,13 @@ from numpy.typing import NDArray
 from fieldsense._typing import Array
 from fieldsense.errors import InputError
 from fieldsense.geometry.geodesy import GeodeticOrigin, geodetic_to_enu
-from fieldsense.io.logs.align import LogStreams, Stream, euler_ned_frd_to_enu_flu, ned_to_enu
+from fieldsense.io.logs.align import (
+    LogStreams,
+    Stream,
+    euler_ned_frd_to_enu_flu,
+    ned_to_enu,
+    no_stream,
+)
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.logs.resync import Damage, dataflash_records
 
@@ -60,7 +67,7 @@ INSTANCE_COLUMNS = ("Instance", "I", "C")
 LOCAL_COLUMNS = (("PN", "PE", "PD"), ("PX", "PY", "PZ"))
 
 
-def read_dataflash(path: Path, options: LogOptions) -> LogStreams:
+def read_dataflash(path: Path, options: LogOptions, temperature: bool = True) -> LogStreams:
     """The pose and temperature streams of a DataFlash log (rules in the module docstring).
 
     Raises
@@ -68,21 +75,22 @@ def read_dataflash(path: Path, options: LogOptions) -> LogStreams:
     InputError
         For a file that is not a DataFlash log, is truncated or corrupt, or lacks a message
         or a column.
+
+    ``temperature=False``: the readings come from elsewhere; the temperature stream is empty.
     """
     pose = options.pose_topic or POSE_MESSAGE
     attitude = options.attitude_topic or ATTITUDE_MESSAGE
     temp = options.temperature_topic or TEMPERATURE_MESSAGE
     field = options.temperature_field or TEMPERATURE_FIELD
-    names = [pose, attitude, temp]
+    names = [pose, attitude, temp] if temperature else [pose, attitude]
     with path.open("rb") as fh:
         binary = fh.read(2) == b"\xa3\x95"
     found, damage = read_records(path, names, binary, strict=options.strict)
     p = _instance(found[pose], 0)
     a = _instance(found[attitude], 0)
-    r = _instance(found[temp], options.temperature_instance)
     position, what = _position(path, pose, p, options)
     angles = [np.radians(_column(path, attitude, a, c)) for c in ("Roll", "Pitch", "Yaw")]
-    return LogStreams(
+    streams = LogStreams(
         format="dataflash",
         ticks_per_s=US_PER_S,
         position=Stream(_ticks(path, pose, p), position, f"{pose} (DataFlash, {what})"),
@@ -91,12 +99,19 @@ def read_dataflash(path: Path, options: LogOptions) -> LogStreams:
             euler_ned_frd_to_enu_flu(*angles),
             f"{attitude} (DataFlash, Roll Pitch Yaw deg)",
         ),
+        temperature=no_stream(),
+        damage=damage,
+    )
+    if not temperature:
+        return streams
+    r = _instance(found[temp], options.temperature_instance)
+    return replace(
+        streams,
         temperature=Stream(
             _ticks(path, temp, r),
             _column(path, temp, r, field),
             f"{temp} (DataFlash, instance {options.temperature_instance}), field {field!r}",
         ),
-        damage=damage,
     )
 
 

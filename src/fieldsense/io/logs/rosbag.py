@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from fieldsense.errors import InputError
-from fieldsense.io.logs.align import LogStreams, Stream
+from fieldsense.io.logs.align import LogStreams, Stream, no_stream
 from fieldsense.io.logs.options import LogOptions
 
 NS_PER_S = 1_000_000_000
@@ -73,7 +73,7 @@ TEMPERATURE_TYPES: Mapping[str, str] = {
 """Supported temperature message types and their degC field."""
 
 
-def read_bag(path: Path, options: LogOptions) -> LogStreams:
+def read_bag(path: Path, options: LogOptions, temperature: bool = True) -> LogStreams:
     """The pose and temperature streams of a ROS 1 or ROS 2 bag (rules in the module docstring).
 
     Raises
@@ -110,7 +110,7 @@ def read_bag(path: Path, options: LogOptions) -> LogStreams:
     )
     try:
         with AnyReader([path], default_typestore=store) as reader:
-            return _read(reader, path, options, "rosbag1" if ros1 else "rosbag2")
+            return _read(reader, path, options, "rosbag1" if ros1 else "rosbag2", temperature)
     except InputError:
         raise
     except errors as exc:
@@ -120,17 +120,13 @@ def read_bag(path: Path, options: LogOptions) -> LogStreams:
         ) from None
 
 
-def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams:
-    """Read the chosen topics of an open ``AnyReader``."""
+def _read(reader: Any, path: Path, options: LogOptions, kind: str, temperature: bool) -> LogStreams:
+    """Read the chosen topics of an open ``AnyReader`` (no readings unless ``temperature``)."""
     topics = {name: str(info.msgtype) for name, info in reader.topics.items()}
     if options.pose_frame is not None:
-        return _read_tf(reader, path, options, kind, topics)
+        return _read_tf(reader, path, options, kind, topics, temperature)
     pose_topic = _choose(path, topics, options.pose_topic, POSE_TYPES, "pose")
-    any_type = options.temperature_field is not None
-    temp_topic = _choose(
-        path, topics, options.temperature_topic, TEMPERATURE_TYPES, "temperature", any_type
-    )
-    field = options.temperature_field or TEMPERATURE_TYPES[topics[temp_topic]]
+    temp_topic, field = _temperature_topic(path, topics, options, temperature)
     get_pose = POSE_TYPES[topics[pose_topic]]
     header = options.time_source == "header"
     pose_t: list[int] = []
@@ -146,10 +142,12 @@ def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams
             p, q = pose.position, pose.orientation
             pose_t.append(stamp)
             pose_v.append((p.x, p.y, p.z, q.w, q.x, q.y, q.z))
-        if connection.topic == temp_topic:
+        if temp_topic is not None and connection.topic == temp_topic:
             temp_t.append(stamp)
             temp_v.append(_field(path, temp_topic, topics[temp_topic], msg, field))
     for topic, stamps in ((pose_topic, pose_t), (temp_topic, temp_t)):
+        if topic is None:
+            continue
         if not stamps:
             raise InputError(f"{path}: topic {topic!r} has no messages")
         if header and not any(stamps):
@@ -165,16 +163,17 @@ def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams
         ticks_per_s=NS_PER_S,
         position=Stream(ticks, poses[:, :3], pose_source),
         attitude=Stream(ticks, poses[:, 3:], pose_source),
-        temperature=Stream(
-            np.asarray(temp_t, dtype=np.int64),
-            np.asarray(temp_v, dtype=float),
-            f"{temp_topic} ({topics[temp_topic]}), field {field!r}",
-        ),
+        temperature=_temperature_stream(temp_topic, topics, field, temp_t, temp_v),
     )
 
 
 def _read_tf(
-    reader: Any, path: Path, options: LogOptions, kind: str, topics: Mapping[str, str]
+    reader: Any,
+    path: Path,
+    options: LogOptions,
+    kind: str,
+    topics: Mapping[str, str],
+    temperature: bool,
 ) -> LogStreams:
     """The pose of ``options.pose_frame`` chained through the bag's ``TFMessage`` topics."""
     from fieldsense.io.logs.tf import TF_TYPE, TfTree, chained_pose, is_static_topic
@@ -189,11 +188,7 @@ def _read_tf(
     if not tf_topics:
         present = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
         raise InputError(f"{path}: no /tf topic (tf2_msgs/TFMessage) in the bag; topics: {present}")
-    any_type = options.temperature_field is not None
-    temp_topic = _choose(
-        path, topics, options.temperature_topic, TEMPERATURE_TYPES, "temperature", any_type
-    )
-    field = options.temperature_field or TEMPERATURE_TYPES[topics[temp_topic]]
+    temp_topic, field = _temperature_topic(path, topics, options, temperature)
     header = options.time_source == "header"
     tree = TfTree()
     temp_t: list[int] = []
@@ -201,12 +196,12 @@ def _read_tf(
     wanted = [c for c in reader.connections if c.topic in (*tf_topics, temp_topic)]
     for connection, received, raw in reader.messages(connections=wanted):
         msg = reader.deserialize(raw, connection.msgtype)
-        if connection.topic == temp_topic:
+        if temp_topic is not None and connection.topic == temp_topic:
             temp_t.append(_stamp(msg, received) if header else received)
             temp_v.append(_field(path, temp_topic, topics[temp_topic], msg, field))
         else:
             tree.add(msg, received, is_static_topic(connection.topic), header)
-    if not temp_t:
+    if temp_topic is not None and not temp_t:
         raise InputError(f"{path}: topic {temp_topic!r} has no messages")
     ticks, position, quat = chained_pose(path, tree, options.pose_frame)
     parent, child = options.pose_frame
@@ -216,11 +211,32 @@ def _read_tf(
         ticks_per_s=NS_PER_S,
         position=Stream(ticks, position, source),
         attitude=Stream(ticks, quat, source),
-        temperature=Stream(
-            np.asarray(temp_t, dtype=np.int64),
-            np.asarray(temp_v, dtype=float),
-            f"{temp_topic} ({topics[temp_topic]}), field {field!r}",
-        ),
+        temperature=_temperature_stream(temp_topic, topics, field, temp_t, temp_v),
+    )
+
+
+def _temperature_topic(
+    path: Path, topics: Mapping[str, str], options: LogOptions, temperature: bool
+) -> tuple[str | None, str]:
+    """The readings' topic and field (None: the readings come from a separate file)."""
+    if not temperature:
+        return None, ""
+    any_type = options.temperature_field is not None
+    topic = _choose(
+        path, topics, options.temperature_topic, TEMPERATURE_TYPES, "temperature", any_type
+    )
+    return topic, options.temperature_field or TEMPERATURE_TYPES[topics[topic]]
+
+
+def _temperature_stream(
+    topic: str | None, topics: Mapping[str, str], field: str, ticks: list[int], values: list[float]
+) -> Stream:
+    if topic is None:
+        return no_stream()
+    return Stream(
+        np.asarray(ticks, dtype=np.int64),
+        np.asarray(values, dtype=float),
+        f"{topic} ({topics[topic]}), field {field!r}",
     )
 
 

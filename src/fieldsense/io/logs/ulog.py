@@ -30,7 +30,13 @@ from typing import Any
 import numpy as np
 
 from fieldsense.errors import InputError
-from fieldsense.io.logs.align import LogStreams, Stream, ned_frd_to_enu_flu, ned_to_enu
+from fieldsense.io.logs.align import (
+    LogStreams,
+    Stream,
+    ned_frd_to_enu_flu,
+    ned_to_enu,
+    no_stream,
+)
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.logs.resync import Damage, ulog_records
 
@@ -57,23 +63,23 @@ class _Watched(io.BytesIO):
         return data
 
 
-def read_ulog(path: Path, options: LogOptions) -> LogStreams:
+def read_ulog(path: Path, options: LogOptions, temperature: bool = True) -> LogStreams:
     """The pose and temperature streams of a ULog file (rules in the module docstring).
 
     Raises
     ------
     InputError
         For a file that is not ULog, is truncated or corrupt, or lacks a topic or a field.
+
+    ``temperature=False``: the readings come from elsewhere; the temperature stream is empty.
     """
     pose = options.pose_topic or POSE_TOPIC
     attitude = options.attitude_topic or ATTITUDE_TOPIC
     temp = options.temperature_topic or TEMPERATURE_TOPIC
-    field = options.temperature_field or TEMPERATURE_FIELD
     data, damage = _whole(path, path.read_bytes(), options.strict)
-    ulog = _parse(path, data, [pose, attitude, temp])
+    ulog = _parse(path, data, [pose, attitude, temp] if temperature else [pose, attitude])
     p = _dataset(path, data, ulog, pose, 0)
     a = _dataset(path, data, ulog, attitude, 0)
-    r = _dataset(path, data, ulog, temp, options.temperature_instance)
     position = ned_to_enu(np.column_stack([_column(path, p, k) for k in ("x", "y", "z")]))
     for flag in ("xy_valid", "z_valid"):
         if flag in p.data:
@@ -84,12 +90,20 @@ def read_ulog(path: Path, options: LogOptions) -> LogStreams:
         ticks_per_s=US_PER_S,
         position=Stream(_ticks(path, p), position, f"{pose} (ULog, x y z NED)"),
         attitude=Stream(_ticks(path, a), ned_frd_to_enu_flu(q), f"{attitude} (ULog, q FRD->NED)"),
-        temperature=Stream(
-            _ticks(path, r),
-            _column(path, r, field),
-            f"{temp} (ULog, instance {options.temperature_instance}), field {field!r}",
-        ),
+        temperature=_temperature(path, data, ulog, options) if temperature else no_stream(),
         damage=damage,
+    )
+
+
+def _temperature(path: Path, data: bytes, ulog: Any, options: LogOptions) -> Stream:
+    """The readings stream of the options' topic and field."""
+    temp = options.temperature_topic or TEMPERATURE_TOPIC
+    field = options.temperature_field or TEMPERATURE_FIELD
+    r = _dataset(path, data, ulog, temp, options.temperature_instance)
+    return Stream(
+        _ticks(path, r),
+        _column(path, r, field),
+        f"{temp} (ULog, instance {options.temperature_instance}), field {field!r}",
     )
 
 

@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fieldsense._typing import Array
+from fieldsense._typing import Array, Progress
 from fieldsense.config import PlannerConfig, PlatformConfig
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import NADIR, Poses
@@ -99,6 +99,6 @@ class Planner(Protocol):
         """The planner's configuration name."""
         ...
 
-    def plan(self, problem: Problem) -> Plan:
-        """The path for ``problem``."""
+    def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
+        """The path for ``problem``; ``progress(decisions made, decisions)`` as it goes."""
         ...

@@ -15,12 +15,13 @@ not increase distances).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from fieldsense._typing import Array
+from fieldsense._typing import Array, Progress
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.posterior import Posterior
 from fieldsense.planning.information import best, entropy_gain, mi_gain
@@ -38,7 +39,7 @@ class GreedyPlanner:
     def name(self) -> str:
         return self.criterion
 
-    def plan(self, problem: Problem) -> Plan:
+    def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
         p = problem.platform
         if self.criterion == "mi" and problem.lattice is None:
             raise ValueError("the MI planner needs the problem's candidate lattice")
@@ -47,6 +48,7 @@ class GreedyPlanner:
         here = np.array(p.start, dtype=float)
         times, points, gains = [0.0], [here], []
         t = 0.0
+        decisions = math.ceil(p.budget_s / p.decision_period_s - 1e-9)
         while t < p.budget_s - 1e-9:
             step = min(p.decision_period_s, p.budget_s - t)
             cand = self.candidates(problem, here, p.speed * step)
@@ -63,6 +65,8 @@ class GreedyPlanner:
             times.append(t)
             points.append(nxt)
             gains.append(float(gain[k]))
+            if progress is not None:
+                progress(min(len(gains), decisions), decisions)
         path = np.column_stack([np.array(points), np.full(len(points), p.height)])
         return Plan(np.array(times), path, np.array(gains), self.name)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fieldsense._typing import Array
+from fieldsense._typing import Array, Progress
 from fieldsense.planning.planners.base import Plan, Problem
 
 _MAX_LINES = 200
@@ -27,7 +27,7 @@ class GridPlanner:
 
     name: str = "grid"
 
-    def plan(self, problem: Problem) -> Plan:
+    def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
         p = problem.platform
         lo, hi = (np.asarray(b, dtype=float) for b in problem.area.bounds(region=True))
         start = np.array(p.start, dtype=float)
