@@ -19,11 +19,16 @@ image. The second solves PnP for the calibration image (its logged pose is its r
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.cli.common import EPILOG
+from fieldsense.cli.common import (
+    EPILOG,
+    add_origin_option,
+    add_quiet_option,
+    origin_of,
+    progress_bar,
+)
 from fieldsense.errors import InputError
 
 if TYPE_CHECKING:
@@ -32,11 +37,13 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from fieldsense._typing import Progress
     from fieldsense.calibration.groundtruth import Camera, CameraPose, Correction, Frame, Splat
     from fieldsense.geometry.area import Area
+    from fieldsense.geometry.geodesy import GeodeticOrigin
     from fieldsense.io.thermal import PoseTable
 
-MOSAIC_ONLY = ("images", "geotiff", "correction", "supersample")
+MOSAIC_ONLY = ("images", "geotiff", "correction", "supersample", "origin")
 CALIBRATE_ONLY = ("markers", "image", "frame", "ransac")
 
 
@@ -102,6 +109,8 @@ def add_parser(subparsers: Any) -> None:
         "--ransac", type=float, metavar="PX",
         help="calibrate: reject outlier markers by RANSAC with this reprojection threshold (px)",
     )  # fmt: skip
+    add_origin_option(p)
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -147,12 +156,14 @@ def _mosaic(args: argparse.Namespace) -> int:
             if pose.position[2] <= 0:
                 raise InputError(f"{table.where(i)}: the corrected camera is not above the ground")
     files = _image_files(args, table)
-    result = mosaic(area, _splats(area, camera, args, files, table, poses))
+    origin = origin_of(args)  # before the mosaic: fail fast
+    with progress_bar(args, "groundtruth: images") as progress:
+        result = mosaic(area, _splats(area, camera, args, files, table, poses, progress))
     if result.images_on_grid == 0:
         raise InputError(
             f"{args.poses}: no image sees the area [0, {area.size[0]}] x [0, {area.size[1]}] m"
         )
-    _write(args, area, cfg, result.truth, result.count, len(files))
+    _write(args, area, cfg, result.truth, result.count, len(files), origin)
     print(
         f"{result.images} images ({result.images_on_grid} on the grid), camera "
         f"{camera.width} x {camera.height} px; {100 * result.coverage:.1f} % of "
@@ -187,12 +198,12 @@ def _splats(
     files: list[Path],
     table: PoseTable,
     poses: list[CameraPose],
+    progress: Progress | None,
 ) -> Iterator[Splat]:
     from fieldsense.calibration.groundtruth import splat
     from fieldsense.io.thermal import read_image
 
     n = len(files)
-    progress = n >= 10 and sys.stderr.isatty()  # a terminal; logs keep one line per error
     for i, (f, pose) in enumerate(zip(files, poses, strict=True)):
         image = read_image(f, table.frames[i])
         if image.shape != (camera.height, camera.width):
@@ -202,11 +213,19 @@ def _splats(
                 f"{camera.width} x {camera.height}"
             )
         yield splat(area, camera, image, pose, args.supersample)
-        if progress and (10 * (i + 1)) // n != (10 * i) // n:  # every 10 %
-            print(f"groundtruth: {i + 1}/{n} images", file=sys.stderr)
+        if progress is not None:
+            progress(i + 1, n)
 
 
-def _write(args: argparse.Namespace, area: Area, cfg: Any, truth: Any, count: Any, n: int) -> None:
+def _write(
+    args: argparse.Namespace,
+    area: Area,
+    cfg: Any,
+    truth: Any,
+    count: Any,
+    n: int,
+    origin: GeodeticOrigin | None,
+) -> None:
     """NetCDF (and GeoTIFF) together: both are renamed into place only if both succeed."""
     from fieldsense._version import __version__
     from fieldsense.config import render
@@ -226,9 +245,9 @@ def _write(args: argparse.Namespace, area: Area, cfg: Any, truth: Any, count: An
     }
     fields = {"truth": truth, "count": count}
     with atomic_path(args.out) as nc:
-        write_fields(nc, area, fields, attrs=attrs, units={"count": "1"})
+        write_fields(nc, area, fields, attrs=attrs, units={"count": "1"}, origin=origin)
         if args.geotiff is not None:
-            write_geotiff(args.geotiff, area, fields, units={"count": "1"})
+            write_geotiff(args.geotiff, area, fields, units={"count": "1"}, origin=origin)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
