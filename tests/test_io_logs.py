@@ -222,11 +222,13 @@ def test_ros_zero_header_stamps(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("cut", [0.5, 0.98])
 def test_truncated_bags_refused(tmp_path: Path, cut: float) -> None:
+    """With the strict option; without it the whole records are read
+    (tests/test_io_logs_bags_cut.py)."""
     path = write_ros(tmp_path / "f.bag", 1, "geometry_msgs/msg/PoseStamped", "std_msgs/msg/Float64")
     data = path.read_bytes()
     path.write_bytes(data[: int(cut * len(data))])
-    with pytest.raises(InputError, match=r"f\.bag: not a readable ROS bag") as err:
-        read_log(path)
+    with pytest.raises(InputError, match=r"f\.bag: ROS bag without a readable index") as err:
+        read_log(path, LogOptions(strict=True))
     assert "\n" not in str(err.value)
 
 

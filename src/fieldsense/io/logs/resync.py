@@ -70,6 +70,12 @@ class Damage:
         self.records += records
         self.where.append(f"{size} bytes at byte {offset}: {what}")
 
+    def add_unplaced(self, size: int, what: str, records: int) -> None:
+        """Count ``records`` lost records of ``size`` bytes whose offset is not known."""
+        self.bytes += size
+        self.records += records
+        self.where.append(f"{size} bytes: {what}")
+
     def __bool__(self) -> bool:
         return self.bytes > 0
 
@@ -105,7 +111,7 @@ def _scan(
         if not lost and len(spans) > 1:
             begin = spans.pop()[0]
         records = int(lost) + int(begin < ofs)
-        resume = _resync(data, ofs + 1, step)
+        resume = find_resync(data, ofs + 1, step)
         if resume is None:
             what = "a cut-off last record" if lost else "trailing bytes of no record"
             damage.add(begin, n - begin, what, records)
@@ -116,7 +122,7 @@ def _scan(
     return b"".join(data[o : o + k] for o, k in spans), damage
 
 
-def _resync(data: bytes, ofs: int, step: Step) -> int | None:
+def find_resync(data: bytes, ofs: int, step: Step) -> int | None:
     """The first offset from ``ofs`` at which :data:`CHAIN` records are taken in a row."""
     n = len(data)
     for cand in range(ofs, n):

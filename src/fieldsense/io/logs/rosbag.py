@@ -95,7 +95,7 @@ def read_bag(path: Path, options: LogOptions, temperature: bool = True) -> LogSt
         )
     ros1 = path.suffix == ".bag"
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    errors = (
+    errors: tuple[type[Exception], ...] = (
         AnyReaderError,
         Reader1Error,
         Reader2Error,
@@ -113,11 +113,56 @@ def read_bag(path: Path, options: LogOptions, temperature: bool = True) -> LogSt
             return _read(reader, path, options, "rosbag1" if ros1 else "rosbag2", temperature)
     except InputError:
         raise
-    except errors as exc:
-        text = str(exc).strip().splitlines()
+    except (Reader1Error, AnyReaderError) as exc:
+        if not ros1 or not path.is_file():
+            raise _unreadable(path, exc) from None
+        return _salvage(path, options, store, temperature, exc)
+    except (*errors, *_apsw_errors()) as exc:
+        raise _unreadable(path, exc) from None
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    """``apsw.Error``: ``rosbags`` reads SQLite storage through ``apsw`` when installed."""
+    try:
+        import apsw
+    except ImportError:
+        return ()
+    return (apsw.Error,)
+
+
+def _unreadable(path: Path, exc: Exception) -> InputError:
+    text = str(exc).strip().splitlines()
+    return InputError(f"{path}: not a readable ROS bag ({text[0] if text else type(exc).__name__})")
+
+
+def _salvage(
+    path: Path, options: LogOptions, store: Any, temperature: bool, exc: Exception
+) -> LogStreams:
+    """A ROS 1 bag ``rosbags`` refused: its whole records (:mod:`.rosbag1_salvage`)."""
+    from dataclasses import replace
+
+    from rosbags.serde import SerdeError
+
+    from fieldsense.io.logs.rosbag1_salvage import MAGIC, Salvage, SalvageReader
+
+    data = path.read_bytes()
+    if not data.startswith(MAGIC):
+        raise _unreadable(path, exc)
+    salvage = Salvage(data)
+    if not salvage.connections:
+        raise _unreadable(path, exc)
+    if options.strict:
+        problem = str(exc).strip().splitlines()
         raise InputError(
-            f"{path}: not a readable ROS bag ({text[0] if text else type(exc).__name__})"
-        ) from None
+            f"{path}: ROS bag without a readable index ({problem[0] if problem else 'damaged'}; "
+            f"{salvage.damage.where[0] if salvage.damage else 'no damage found'}); without "
+            "--strict-log its whole records are read"
+        )
+    try:
+        streams = _read(SalvageReader(salvage, store), path, options, "rosbag1", temperature)
+    except (SerdeError, struct.error, KeyError, IndexError, ValueError) as err:
+        raise _unreadable(path, err) from None
+    return replace(streams, damage=salvage.damage)
 
 
 def _read(reader: Any, path: Path, options: LogOptions, kind: str, temperature: bool) -> LogStreams:
