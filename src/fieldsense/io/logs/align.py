@@ -271,7 +271,11 @@ def _samples(path: str, name: str, stream: Stream, unit: bool) -> tuple[Ticks, A
     """:func:`clean` samples, refusing a stream with none."""
     ticks, values, rejected = clean(stream, unit)
     if ticks.size == 0:
-        raise InputError(f"{path}: no valid {name} sample in {stream.source}")
+        raise InputError(
+            f"{path}: no valid {name} sample in {stream.source} ({stream.ticks.size} "
+            "samples, all non-finite or flagged invalid by the log); name another topic or "
+            "message (--pose-topic, --attitude-topic)"
+        )
     return ticks, values, rejected
 
 

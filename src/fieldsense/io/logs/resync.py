@@ -160,8 +160,8 @@ def dataflash_records(data: bytes) -> tuple[bytes, Damage]:
 def ulog_records(data: bytes) -> tuple[bytes, Damage]:
     """The file header and whole messages of a ULog file, and what was left out."""
     n = len(data)
-    formats: dict[str, list[str]] = {}  # format name -> its field types
-    subscribed: dict[int, int | None] = {}  # msg id -> payload bytes of its format
+    formats: Formats = {}
+    subscribed: dict[int, tuple[int, int] | None] = {}  # msg id -> its data's size bounds
 
     def step(ofs: int) -> int:
         if ofs + 3 > n:
@@ -176,8 +176,8 @@ def ulog_records(data: bytes) -> tuple[bytes, Damage]:
             msg_id = struct.unpack_from("<H", data, ofs + 3)[0]
             if msg_id not in subscribed:
                 return 0
-            expected = subscribed[msg_id]
-            if expected is not None and size != 2 + expected:
+            bounds = subscribed[msg_id]
+            if bounds is not None and not bounds[0] <= size - 2 <= bounds[1]:
                 return 0
         if kind == ord("A") and (size < 4 or data[ofs + 6 : end].decode("ascii", "replace")
                                  not in formats):  # fmt: skip
@@ -191,12 +191,10 @@ def ulog_records(data: bytes) -> tuple[bytes, Damage]:
         payload = data[ofs + 3 : ofs + length]
         if kind == ord("F"):
             name, _, spec = payload.decode("ascii", "replace").partition(":")
-            formats[name] = [f.strip().split(" ")[0] for f in spec.split(";") if f.strip()]
+            formats[name] = [tuple(f.strip().split(" ", 1)) for f in spec.split(";") if f.strip()]
         elif kind == ord("A"):
             name = payload[3:].decode("ascii", "replace")
-            subscribed[struct.unpack_from("<H", payload, 1)[0]] = _format_size(
-                name, formats, frozenset()
-            )
+            subscribed[struct.unpack_from("<H", payload, 1)[0]] = _payload_bounds(name, formats)
 
     def header(ofs: int) -> bool:
         return ofs + 3 > n or data[ofs + 2] in ULOG_TYPES  # a short end: a cut header
@@ -204,21 +202,51 @@ def ulog_records(data: bytes) -> tuple[bytes, Damage]:
     return _scan(data, min(ULOG_HEADER, n), step, commit, header)
 
 
-def _format_size(name: str, formats: dict[str, list[str]], seen: frozenset[str]) -> int | None:
+Formats = dict[str, list[tuple[str, ...]]]
+"""ULog format name -> its fields ``(type, name)``."""
+
+
+def _payload_bounds(name: str, formats: Formats) -> tuple[int, int] | None:
+    """Smallest and largest data bytes of format ``name``: PX4 leaves out trailing padding
+    fields (``_padding...``), so a message may be shorter by those; None if unknown."""
+    fields = formats.get(name)
+    if fields is None:
+        return None
+    full = _format_size(name, formats, frozenset())
+    if full is None:
+        return None
+    trailing = 0
+    for entry in reversed(fields):
+        if len(entry) < 2 or not entry[1].startswith("_padding"):
+            break
+        size = _format_size_of(entry[0], formats, frozenset({name}))
+        if size is None:
+            return None
+        trailing += size
+    return full - trailing, full
+
+
+def _format_size(name: str, formats: Formats, seen: frozenset[str]) -> int | None:
     """Payload bytes of format ``name`` (nested formats included), or None if unknown."""
     fields = formats.get(name)
     if fields is None or name in seen:
         return None
     total = 0
-    for ctype in fields:
-        match = re.fullmatch(r"([A-Za-z0-9_]+)(?:\[(\d+)\])?", ctype)
-        if match is None:
-            return None
-        base, count = match.group(1), int(match.group(2) or 1)
-        size = ULOG_SIZES.get(base)
-        if size is None:
-            size = _format_size(base, formats, seen | {name})
+    for entry in fields:
+        size = _format_size_of(entry[0], formats, seen | {name})
         if size is None:
             return None
-        total += size * count
+        total += size
     return total
+
+
+def _format_size_of(ctype: str, formats: Formats, seen: frozenset[str]) -> int | None:
+    """Bytes of one field type such as ``float[4]`` or a nested format's name."""
+    match = re.fullmatch(r"([A-Za-z0-9_]+)(?:\[(\d+)\])?", ctype)
+    if match is None:
+        return None
+    base, count = match.group(1), int(match.group(2) or 1)
+    size = ULOG_SIZES.get(base)
+    if size is None:
+        size = _format_size(base, formats, seen)
+    return None if size is None else size * count
