@@ -102,3 +102,19 @@ def test_the_map_lands_where_the_logs_put_it(lat: float, alt: float) -> None:
     )
     enu = geodetic_to_enu(la, lon, np.full(la.size, alt), origin)
     assert np.max(np.hypot(enu[:, 0] - x[keep], enu[:, 1] - y[keep])) < 5e-4  # m
+
+
+def test_score_netcdf_gets_cf_attributes(tmp_path: Path) -> None:
+    """Files written outside write_fields (the score's estimate.nc) get them through apply_cf."""
+    from fieldsense.io.rasters import apply_cf
+
+    ds = xr.Dataset(
+        {"mean": (("y", "x"), fields()["mean"], {"units": "degC"})},
+        coords={"x": ("x", AREA.x, {"units": "m"}), "y": ("y", AREA.y, {"units": "m"})},
+    )
+    apply_cf(ds).to_netcdf(tmp_path / "s.nc")
+    with xr.open_dataset(tmp_path / "s.nc") as back:
+        assert back.attrs["Conventions"] == "CF-1.8"
+        assert (back["x"].attrs["axis"], back["y"].attrs["axis"]) == ("X", "Y")
+        assert back["mean"].attrs["standard_name"] == "surface_temperature"
+        assert back["mean"].attrs["long_name"] == "posterior mean of the field"

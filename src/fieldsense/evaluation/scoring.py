@@ -315,6 +315,7 @@ def _write_netcdf(path: Path, cfg: Config, score: FlightScore, attrs: Mapping[st
 
     from fieldsense._version import __version__
     from fieldsense.config import render
+    from fieldsense.io.rasters import apply_cf
     from fieldsense.io.tables import atomic_path
 
     area, est = score.area, score.estimate
@@ -353,7 +354,7 @@ def _write_netcdf(path: Path, cfg: Config, score: FlightScore, attrs: Mapping[st
         "band": "rmse.png band: rmse +/- mean_std, the grid-RMS posterior std",
         **attrs,
     }
-    ds = xr.Dataset(data, coords=coords, attrs=meta)
+    ds = apply_cf(xr.Dataset(data, coords=coords, attrs=meta))
     with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine="netcdf4", encoding={c: {"_FillValue": None} for c in coords})
 

@@ -157,6 +157,26 @@ def _dataset(
     return xr.Dataset(data, coords=coords, attrs=_attrs(name, attrs))
 
 
+def apply_cf(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` with the CF-1.8 attributes of the module docstring added where missing, for
+    NetCDF files written elsewhere in fieldsense (scores, studies): ``Conventions``,
+    ``history``, ``axis`` and ``standard_name`` on ``x`` and ``y``, ``long_name`` on every
+    variable, and the CF standard names of fields in degC."""
+    stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    ds.attrs.setdefault("Conventions", CONVENTIONS)
+    ds.attrs.setdefault("history", f"{stamp} written by fieldsense {__version__}")
+    for axis in ("x", "y"):
+        if axis in ds.coords and ds[axis].attrs.get("units") == "m":
+            ds[axis].attrs.setdefault("standard_name", f"projection_{axis}_coordinate")
+            ds[axis].attrs.setdefault("axis", axis.upper())
+    for name in [*ds.data_vars, *ds.coords]:
+        attrs = ds[name].attrs
+        attrs.setdefault("long_name", LONG_NAMES.get(str(name), str(name)))
+        if attrs.get("units") == "degC" and name in STANDARD_NAMES:
+            attrs.setdefault("standard_name", STANDARD_NAMES[str(name)])
+    return ds
+
+
 def _axis(long_name: str, axis: str) -> dict[str, str]:
     standard = f"projection_{axis.lower()}_coordinate"
     return {"units": "m", "long_name": long_name, "standard_name": standard, "axis": axis}

@@ -28,6 +28,7 @@ import numpy as np
 from fieldsense._typing import Array
 from fieldsense._version import __version__
 from fieldsense.config import Config, render
+from fieldsense.io.rasters import apply_cf
 from fieldsense.io.tables import atomic_path
 from fieldsense.study.cells import STUDY_SEEDS, config_text, run_fields, steps_of
 from fieldsense.study.runner import Store, tasks_of
@@ -94,7 +95,7 @@ def write_results(path: Path, cfg: Config, res: Results) -> None:
         },
     )
     with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, engine="netcdf4")
+        apply_cf(ds).to_netcdf(tmp, engine="netcdf4")
 
 
 def summary_rows(res: Results) -> list[dict[str, Any]]:
