@@ -186,8 +186,7 @@ class LogReport:
 
 def ned_to_enu(p: Array) -> Array:
     """East-north-up positions ``(n, 3)`` of north-east-down ones ``(n, 3)``."""
-    enu: Array = np.asarray(p, dtype=float) @ T_ENU_NED.T
-    return enu
+    return np.asarray(np.asarray(p, dtype=float) @ T_ENU_NED.T, dtype=np.float64)
 
 
 def ned_frd_to_enu_flu(q: Array) -> Array:
