@@ -212,7 +212,7 @@ def _indexer() -> Any:
     """
     from pymavlink.DFReader import DFReader_binary
 
-    class Indexer(DFReader_binary):  # type: ignore[misc]
+    class Indexer(DFReader_binary):
         def init_clock(self) -> None:
             self._rewind(keep_messages=True)
             self.init_clock_usec()
