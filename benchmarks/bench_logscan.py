@@ -61,8 +61,15 @@ def main() -> None:
             from pyulog import ULog
 
             raw = ulog.read_bytes()
-            scan = median_time(lambda raw=raw: ulog_records(raw), args.repeats)
-            parse = median_time(lambda raw=raw: ULog(io.BytesIO(raw)), args.repeats)
+
+            def scan_it(raw: bytes = raw) -> object:
+                return ulog_records(raw)
+
+            def parse_it(raw: bytes = raw) -> object:
+                return ULog(io.BytesIO(raw))
+
+            scan = median_time(scan_it, args.repeats)
+            parse = median_time(parse_it, args.repeats)
             print(f"ULog {ulog.name} {len(raw)} bytes: scan {scan:.2f} s, pyulog {parse:.2f} s")
 
 

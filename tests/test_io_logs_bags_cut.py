@@ -106,7 +106,7 @@ def test_bag_damaged_in_the_middle(tmp_path: Path, seed: int) -> None:
     spans, _ = message_spans(pristine)
     data = pristine.read_bytes()
     rng = np.random.default_rng(seed)
-    start = int(rng.integers(0.3 * len(data), 0.6 * len(data)))
+    start = int(rng.integers(int(0.3 * len(data)), int(0.6 * len(data))))
     size = int(rng.integers(20, 120))
     cut = int(0.9 * len(data))
     path = tmp_path / "f.bag"

@@ -121,7 +121,7 @@ def check_damage(
     path: Path, data: bytes, spans: list[Span], seed: int, options: LogOptions
 ) -> None:
     rng = np.random.default_rng(seed)
-    start = int(rng.integers(0.3 * len(data), 0.7 * len(data)))
+    start = int(rng.integers(int(0.3 * len(data)), int(0.7 * len(data))))
     size = int(rng.integers(40, 300))
     path.write_bytes(data[:start] + rng.bytes(size) + data[start + size :])
     table, report = read_log(path, options)
@@ -148,7 +148,7 @@ def check_damage(
 def test_dataflash_cut_at_random_offsets(tmp_path: Path, seed: int) -> None:
     data = lb.dataflash_bytes(flight.dataflash_messages())
     spans = dataflash_spans(data, tmp_path / "pristine.bin")
-    cut = int(np.random.default_rng(seed).integers(0.4 * len(data), len(data)))
+    cut = int(np.random.default_rng(seed).integers(int(0.4 * len(data)), len(data)))
     check_cut(tmp_path / "f.bin", data, spans, cut, LOOSE)
 
 
@@ -162,7 +162,7 @@ def test_dataflash_damaged_in_the_middle(tmp_path: Path, seed: int) -> None:
 @pytest.mark.parametrize("seed", SEEDS)
 def test_ulog_cut_at_random_offsets(tmp_path: Path, seed: int) -> None:
     data = lb.ulog_bytes(flight.ulog_topics())
-    cut = int(np.random.default_rng(seed).integers(0.4 * len(data), len(data)))
+    cut = int(np.random.default_rng(seed).integers(int(0.4 * len(data)), len(data)))
     check_cut(tmp_path / "f.ulg", data, ulog_spans(data), cut, ULOG_LOOSE)
 
 
