@@ -14,7 +14,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from fieldsense._typing import Progress
     from fieldsense.config import Config
+    from fieldsense.geometry.geodesy import GeodeticOrigin
     from fieldsense.io.logs import LogOptions
 
 EPILOG = "Units: metres, seconds, degC. `fieldsense config` prints every key with its unit."
@@ -114,6 +118,18 @@ def add_log_options(c: argparse.ArgumentParser) -> None:
         metavar=("X", "Y", "Z"),
         help="subtracted from logged positions (m)",
     )
+    g.add_argument(
+        "--strict-log",
+        action="store_true",
+        default=None,
+        help="refuse a log with a cut-off tail or a damaged stretch (default: read its whole "
+        "records and report what was left out)",
+    )
+    g.add_argument(
+        "--pose-frame",
+        metavar="PARENT:CHILD",
+        help="ROS: the pose of frame CHILD in frame PARENT, chained through /tf and /tf_static",
+    )
 
 
 def log_options(args: argparse.Namespace) -> LogOptions:
@@ -131,7 +147,71 @@ def log_options(args: argparse.Namespace) -> LogOptions:
         "time_source": args.time_source,
         "geodetic_origin": tuple(args.geodetic_origin) if args.geodetic_origin else None,
         "local_origin": tuple(args.local_origin) if args.local_origin else None,
+        "strict": args.strict_log,
+        "pose_frame": _frame_pair(args.pose_frame) if args.pose_frame else None,
     }
     if args.valid_range:
         given |= {"min_c": args.valid_range[0], "max_c": args.valid_range[1]}
     return LogOptions(**{k: v for k, v in given.items() if v is not None})
+
+
+def _frame_pair(text: str) -> tuple[str, str]:
+    """``PARENT:CHILD`` as a pair of frame ids."""
+    from fieldsense.errors import InputError
+
+    parent, sep, child = text.partition(":")
+    if not sep or not parent or not child or ":" in child:
+        raise InputError(f"--pose-frame {text}: expected PARENT:CHILD, say map:ir_sensor")
+    return parent, child
+
+
+def add_origin_option(c: argparse.ArgumentParser) -> None:
+    """``--origin LAT,LON,ALT``: the geodetic position of the area's corner, for GIS outputs."""
+    c.add_argument(
+        "--origin",
+        metavar="LAT,LON,ALT",
+        help="WGS 84 latitude, longitude (deg) and altitude (m) of the area's corner (0, 0): "
+        "the outputs then carry its CRS (a local transverse Mercator, x east, y north)",
+    )
+
+
+def origin_of(args: argparse.Namespace) -> GeodeticOrigin | None:
+    """The ``--origin`` the command line gave, or None."""
+    if getattr(args, "origin", None) is None:
+        return None
+    from fieldsense.io.missions import parse_origin
+
+    return parse_origin(args.origin)
+
+
+def add_quiet_option(c: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress bar."""
+    c.add_argument("--quiet", action="store_true", help="no progress bar on standard error")
+
+
+@contextlib.contextmanager
+def progress_bar(args: argparse.Namespace, what: str) -> Iterator[Progress | None]:
+    """A ``progress(done, total)`` callback drawing a tqdm bar on standard error, or None
+    (no bar) with ``--quiet``, when standard error is not a terminal, or without tqdm."""
+    import sys
+
+    if getattr(args, "quiet", False) or not sys.stderr.isatty():
+        yield None
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        yield None
+        return
+    bar = tqdm(desc=what, total=0, file=sys.stderr, leave=False, dynamic_ncols=True)
+
+    def update(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.reset(total=total)
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield update
+    finally:
+        bar.close()

@@ -32,7 +32,7 @@ east).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,7 @@ from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import facing_from_attitude
 from fieldsense.io.logs.options import LogOptions
+from fieldsense.io.logs.resync import Damage
 from fieldsense.io.readings import ReadingsTable
 
 Ticks = NDArray[np.int64]
@@ -79,15 +80,24 @@ class Stream:
     source: str
 
 
+def no_stream() -> Stream:
+    """An empty readings stream, for a log whose readings come from a separate file."""
+    return Stream(np.zeros(0, dtype=np.int64), np.zeros(0), "none")
+
+
 @dataclass(frozen=True)
 class LogStreams:
-    """What a log reader found: three streams on one clock of ``ticks_per_s`` ticks a second."""
+    """What a log reader found: three streams on one clock of ``ticks_per_s`` ticks a second,
+    and what it left out of the file (a cut-off tail, damaged stretches)."""
 
     format: str
     ticks_per_s: int
     position: Stream
     attitude: Stream
     temperature: Stream
+    damage: Damage = field(default_factory=Damage)
+    missing: int = 0
+    """Readings without a time (a separate values file's empty cells), dropped."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +115,7 @@ class LogReport:
     read, kept
         Readings in the log and in the table.
     dropped_missing
-        CSV only: rows with an empty or NaN cell.
+        CSV files (readings, or a separate values file): rows with an empty or NaN cell.
     dropped_value
         Readings that are NaN or outside ``[min_c, max_c]`` degC.
     dropped_no_pose
@@ -121,6 +131,11 @@ class LogReport:
         The log's clock at ``t = 0``, seconds (CSV: 0, times are the file's).
     clock_offset_s
         The offset added to the readings' times.
+    dropped_bytes, dropped_records
+        Bytes of the file in no whole record (a cut-off tail, damaged stretches) and records
+        lost with them (a lower bound; :class:`~fieldsense.io.logs.resync.Damage`).
+    damage
+        One line per stretch left out: byte offset, length, what it was.
     """
 
     path: str
@@ -138,6 +153,9 @@ class LogReport:
     rejected_samples: int = 0
     time_origin_s: float = 0.0
     clock_offset_s: float = 0.0
+    dropped_bytes: int = 0
+    dropped_records: int = 0
+    damage: tuple[str, ...] = ()
 
     def lines(self) -> list[str]:
         """The report as human-readable lines."""
@@ -157,6 +175,12 @@ class LogReport:
                 f"rejected {self.rejected_samples}; t = 0 at log time {self.time_origin_s:.6f} s, "
                 f"clock offset {self.clock_offset_s:g} s"
             )
+        if self.dropped_bytes:
+            out.append(
+                f"  left out of the file: {self.dropped_bytes} bytes, {self.dropped_records} "
+                f"record{'s' * (self.dropped_records != 1)} (--strict-log refuses such a file)"
+            )
+            out += [f"    {line}" for line in self.damage]
         return out
 
 
@@ -246,7 +270,11 @@ def _samples(path: str, name: str, stream: Stream, unit: bool) -> tuple[Ticks, A
     """:func:`clean` samples, refusing a stream with none."""
     ticks, values, rejected = clean(stream, unit)
     if ticks.size == 0:
-        raise InputError(f"{path}: no valid {name} sample in {stream.source}")
+        raise InputError(
+            f"{path}: no valid {name} sample in {stream.source} ({stream.ticks.size} "
+            "samples, all non-finite or flagged invalid by the log); name another topic or "
+            "message (--pose-topic, --attitude-topic)"
+        )
     return ticks, values, rejected
 
 
@@ -279,6 +307,7 @@ def assemble(
         sources=tuple(f"{k}: {getattr(streams, k).source}" for k in STREAMS),
         read=int(value.size),
         kept=int(keep.size),
+        dropped_missing=streams.missing,
         dropped_value=int((~valid).sum()),
         dropped_no_pose=int((valid & (status == OUTSIDE)).sum()),
         dropped_pose_gap=int((valid & (status == GAP)).sum()),
@@ -288,6 +317,9 @@ def assemble(
         rejected_samples=p_rejected + a_rejected,
         time_origin_s=origin / rate,
         clock_offset_s=options.clock_offset_s,
+        dropped_bytes=streams.damage.bytes,
+        dropped_records=streams.damage.records,
+        damage=tuple(streams.damage.where),
     )
     refuse_empty(report)
     order = np.argsort(t[keep], kind="stable")

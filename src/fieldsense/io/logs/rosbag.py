@@ -11,6 +11,8 @@ package (REP 103: world east-north-up, body forward-left-up), so poses are taken
   given too.
 - Topics: the option names one, or else the only topic of a supported type is used; none,
   several, or an unknown name are refused with the candidates or the topics present.
+- Or, with ``pose_frame``, the pose of a frame chained through ``/tf`` and ``/tf_static``
+  (``tf2_msgs/TFMessage``; :mod:`fieldsense.io.logs.tf`).
 - Time: ``header.stamp`` (option ``time_source='header'``, the default) or the bag's receive
   time (``'receive'``); messages without a header always use the receive time. Ticks are
   nanoseconds.
@@ -28,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from fieldsense.errors import InputError
-from fieldsense.io.logs.align import LogStreams, Stream
+from fieldsense.io.logs.align import LogStreams, Stream, no_stream
 from fieldsense.io.logs.options import LogOptions
 
 NS_PER_S = 1_000_000_000
@@ -71,7 +73,7 @@ TEMPERATURE_TYPES: Mapping[str, str] = {
 """Supported temperature message types and their degC field."""
 
 
-def read_bag(path: Path, options: LogOptions) -> LogStreams:
+def read_bag(path: Path, options: LogOptions, temperature: bool = True) -> LogStreams:
     """The pose and temperature streams of a ROS 1 or ROS 2 bag (rules in the module docstring).
 
     Raises
@@ -93,7 +95,7 @@ def read_bag(path: Path, options: LogOptions) -> LogStreams:
         )
     ros1 = path.suffix == ".bag"
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    errors = (
+    errors: tuple[type[Exception], ...] = (
         AnyReaderError,
         Reader1Error,
         Reader2Error,
@@ -108,25 +110,68 @@ def read_bag(path: Path, options: LogOptions) -> LogStreams:
     )
     try:
         with AnyReader([path], default_typestore=store) as reader:
-            return _read(reader, path, options, "rosbag1" if ros1 else "rosbag2")
+            return _read(reader, path, options, "rosbag1" if ros1 else "rosbag2", temperature)
     except InputError:
         raise
-    except errors as exc:
-        text = str(exc).strip().splitlines()
+    except (Reader1Error, AnyReaderError) as exc:
+        if not ros1 or not path.is_file():
+            raise _unreadable(path, exc) from None
+        return _salvage(path, options, store, temperature, exc)
+    except (*errors, *_apsw_errors()) as exc:
+        raise _unreadable(path, exc) from None
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    """``apsw.Error``: ``rosbags`` reads SQLite storage through ``apsw`` when installed."""
+    try:
+        import apsw
+    except ImportError:
+        return ()
+    return (apsw.Error,)
+
+
+def _unreadable(path: Path, exc: Exception) -> InputError:
+    text = str(exc).strip().splitlines()
+    return InputError(f"{path}: not a readable ROS bag ({text[0] if text else type(exc).__name__})")
+
+
+def _salvage(
+    path: Path, options: LogOptions, store: Any, temperature: bool, exc: Exception
+) -> LogStreams:
+    """A ROS 1 bag ``rosbags`` refused: its whole records (:mod:`.rosbag1_salvage`)."""
+    from dataclasses import replace
+
+    from rosbags.serde import SerdeError
+
+    from fieldsense.io.logs.rosbag1_salvage import MAGIC, Salvage, SalvageReader
+
+    data = path.read_bytes()
+    if not data.startswith(MAGIC):
+        raise _unreadable(path, exc)
+    salvage = Salvage(data)
+    if not salvage.connections:
+        raise _unreadable(path, exc)
+    if options.strict:
+        problem = str(exc).strip().splitlines()
         raise InputError(
-            f"{path}: not a readable ROS bag ({text[0] if text else type(exc).__name__})"
-        ) from None
+            f"{path}: ROS bag without a readable index ({problem[0] if problem else 'damaged'}; "
+            f"{salvage.damage.where[0] if salvage.damage else 'no damage found'}); without "
+            "--strict-log its whole records are read"
+        )
+    try:
+        streams = _read(SalvageReader(salvage, store), path, options, "rosbag1", temperature)
+    except (SerdeError, struct.error, KeyError, IndexError, ValueError) as err:
+        raise _unreadable(path, err) from None
+    return replace(streams, damage=salvage.damage)
 
 
-def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams:
-    """Read the chosen topics of an open ``AnyReader``."""
+def _read(reader: Any, path: Path, options: LogOptions, kind: str, temperature: bool) -> LogStreams:
+    """Read the chosen topics of an open ``AnyReader`` (no readings unless ``temperature``)."""
     topics = {name: str(info.msgtype) for name, info in reader.topics.items()}
+    if options.pose_frame is not None:
+        return _read_tf(reader, path, options, kind, topics, temperature)
     pose_topic = _choose(path, topics, options.pose_topic, POSE_TYPES, "pose")
-    any_type = options.temperature_field is not None
-    temp_topic = _choose(
-        path, topics, options.temperature_topic, TEMPERATURE_TYPES, "temperature", any_type
-    )
-    field = options.temperature_field or TEMPERATURE_TYPES[topics[temp_topic]]
+    temp_topic, field = _temperature_topic(path, topics, options, temperature)
     get_pose = POSE_TYPES[topics[pose_topic]]
     header = options.time_source == "header"
     pose_t: list[int] = []
@@ -142,10 +187,12 @@ def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams
             p, q = pose.position, pose.orientation
             pose_t.append(stamp)
             pose_v.append((p.x, p.y, p.z, q.w, q.x, q.y, q.z))
-        if connection.topic == temp_topic:
+        if temp_topic is not None and connection.topic == temp_topic:
             temp_t.append(stamp)
             temp_v.append(_field(path, temp_topic, topics[temp_topic], msg, field))
     for topic, stamps in ((pose_topic, pose_t), (temp_topic, temp_t)):
+        if topic is None:
+            continue
         if not stamps:
             raise InputError(f"{path}: topic {topic!r} has no messages")
         if header and not any(stamps):
@@ -161,11 +208,80 @@ def _read(reader: Any, path: Path, options: LogOptions, kind: str) -> LogStreams
         ticks_per_s=NS_PER_S,
         position=Stream(ticks, poses[:, :3], pose_source),
         attitude=Stream(ticks, poses[:, 3:], pose_source),
-        temperature=Stream(
-            np.asarray(temp_t, dtype=np.int64),
-            np.asarray(temp_v, dtype=float),
-            f"{temp_topic} ({topics[temp_topic]}), field {field!r}",
-        ),
+        temperature=_temperature_stream(temp_topic, topics, field, temp_t, temp_v),
+    )
+
+
+def _read_tf(
+    reader: Any,
+    path: Path,
+    options: LogOptions,
+    kind: str,
+    topics: Mapping[str, str],
+    temperature: bool,
+) -> LogStreams:
+    """The pose of ``options.pose_frame`` chained through the bag's ``TFMessage`` topics."""
+    from fieldsense.io.logs.tf import TF_TYPE, TfTree, chained_pose, is_static_topic
+
+    assert options.pose_frame is not None
+    if options.pose_topic is not None:
+        raise InputError(
+            f"{path}: --pose-frame takes the poses from /tf; the pose topic option "
+            f"({options.pose_topic!r}) does not apply"
+        )
+    tf_topics = sorted(t for t, m in topics.items() if m == TF_TYPE)
+    if not tf_topics:
+        present = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
+        raise InputError(f"{path}: no /tf topic (tf2_msgs/TFMessage) in the bag; topics: {present}")
+    temp_topic, field = _temperature_topic(path, topics, options, temperature)
+    header = options.time_source == "header"
+    tree = TfTree()
+    temp_t: list[int] = []
+    temp_v: list[float] = []
+    wanted = [c for c in reader.connections if c.topic in (*tf_topics, temp_topic)]
+    for connection, received, raw in reader.messages(connections=wanted):
+        msg = reader.deserialize(raw, connection.msgtype)
+        if temp_topic is not None and connection.topic == temp_topic:
+            temp_t.append(_stamp(msg, received) if header else received)
+            temp_v.append(_field(path, temp_topic, topics[temp_topic], msg, field))
+        else:
+            tree.add(msg, received, is_static_topic(connection.topic), header)
+    if temp_topic is not None and not temp_t:
+        raise InputError(f"{path}: topic {temp_topic!r} has no messages")
+    ticks, position, quat = chained_pose(path, tree, options.pose_frame)
+    parent, child = options.pose_frame
+    source = f"frame {child!r} in {parent!r} chained through {', '.join(tf_topics)}"
+    return LogStreams(
+        format=kind,
+        ticks_per_s=NS_PER_S,
+        position=Stream(ticks, position, source),
+        attitude=Stream(ticks, quat, source),
+        temperature=_temperature_stream(temp_topic, topics, field, temp_t, temp_v),
+    )
+
+
+def _temperature_topic(
+    path: Path, topics: Mapping[str, str], options: LogOptions, temperature: bool
+) -> tuple[str | None, str]:
+    """The readings' topic and field (None: the readings come from a separate file)."""
+    if not temperature:
+        return None, ""
+    any_type = options.temperature_field is not None
+    topic = _choose(
+        path, topics, options.temperature_topic, TEMPERATURE_TYPES, "temperature", any_type
+    )
+    return topic, options.temperature_field or TEMPERATURE_TYPES[topics[topic]]
+
+
+def _temperature_stream(
+    topic: str | None, topics: Mapping[str, str], field: str, ticks: list[int], values: list[float]
+) -> Stream:
+    if topic is None:
+        return no_stream()
+    return Stream(
+        np.asarray(ticks, dtype=np.int64),
+        np.asarray(values, dtype=float),
+        f"{topic} ({topics[topic]}), field {field!r}",
     )
 
 
