@@ -7,7 +7,9 @@
     L = [[L11, 0], [L21, L22]],  L21 = (L11^-1 C12)',  L22 = chol(C22 - L21 L21'),
 
 so earlier readings are never refactorised; ``L^-1 u`` and ``L^-1 1`` grow the same way.
-No jitter is added: the readings' noise keeps ``C`` positive definite.
+Each batch is factorised once (``L22``, then triangular solves only); every reading's noise
+variance is at least the stated floor of :mod:`fieldsense.gp.numerics`, and the pivots are
+checked against it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from scipy.linalg import solve_triangular
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
+from fieldsense.gp.numerics import cholesky, effective_noise
 from fieldsense.gp.posterior import Posterior, Summary
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -75,26 +78,29 @@ class DensePosterior(Posterior):
             return self
         fp = readings.footprint
         u = self._residuals(readings)
+        r = effective_noise(readings.noise_var, self.model.nugget, self.model.sill)
         c22 = footprint_covariance(self.model, fp, fp)
-        c22[np.diag_indices_from(c22)] += readings.noise_var + self.model.nugget
+        c22[np.diag_indices_from(c22)] += r
         n = self.chol.shape[0]
         if n:
             c12 = footprint_covariance(self.model, self.footprint, fp)
-            l21 = solve_triangular(self.chol, c12, lower=True).T
+            l21 = solve_triangular(self.chol, c12, lower=True, check_finite=False).T
+            c22 -= l21 @ l21.T
         else:
             l21 = np.zeros((len(fp), 0))
-        S = c22 - l21 @ l21.T
-        e1 = 1.0 - l21 @ self.z1
-        eu = None if u is None or not self.summary.has_values else u - l21 @ self.zu
-        summary = self.summary.extend(S, eu, e1)
-        l22 = np.linalg.cholesky(S)
+        # one factorisation per batch: L22 gives log|S| and both whitened innovations
+        l22 = cholesky(c22, r, "dense solver")
+        z1 = solve_triangular(l22, 1.0 - l21 @ self.z1, lower=True, check_finite=False)
+        logdet = 2.0 * float(np.sum(np.log(np.diag(l22))))
+        if u is None or not self.summary.has_values:
+            zu = np.zeros(0)
+            summary = self.summary.add(len(fp), logdet, None, None, float(z1 @ z1))
+        else:
+            zu = solve_triangular(l22, u - l21 @ self.zu, lower=True, check_finite=False)
+            summary = self.summary.add(
+                len(fp), logdet, float(zu @ zu), float(z1 @ zu), float(z1 @ z1)
+            )
         chol = np.block([[self.chol, np.zeros((n, len(fp)))], [l21, l22]])
-        z1 = np.concatenate([self.z1, solve_triangular(l22, e1, lower=True)])
-        zu = (
-            np.concatenate([self.zu, solve_triangular(l22, eu, lower=True)])
-            if eu is not None
-            else np.zeros(0)
-        )
         return DensePosterior(
             self.model,
             self.mean,
@@ -102,8 +108,8 @@ class DensePosterior(Posterior):
             summary,
             Footprint.concat([self.footprint, fp]),
             chol,
-            zu,
-            z1,
+            np.concatenate([self.zu, zu]) if zu.size else np.zeros(0),
+            np.concatenate([self.z1, z1]),
         )
 
     def _whiten(self, k: Array) -> Array:

@@ -34,10 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
+from fieldsense.gp.numerics import check_level, check_terms, cholesky, effective_noise
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
 
@@ -78,14 +80,15 @@ class Summary:
     oo: float = 0.0
     has_values: bool = True
 
-    def extend(self, S: Array, e_u: Array | None, e_1: Array) -> Summary:
-        """The summary after a batch with conditional covariance ``S`` and innovations."""
-        L = np.linalg.cholesky(S)
-        z1 = np.linalg.solve(L, e_1)
+    def extend(self, S: Array, e_u: Array | None, e_1: Array, r: Array) -> Summary:
+        """The summary after a batch with conditional covariance ``S`` and innovations;
+        ``r`` are the batch's noise variances, which bound the pivots from below."""
+        L = cholesky(S, r, "solver")
+        z1 = solve_triangular(L, e_1, lower=True, check_finite=False)
         logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
         if e_u is None:
             return self.add(S.shape[0], logdet, None, None, float(z1 @ z1))
-        zu = np.linalg.solve(L, e_u)
+        zu = solve_triangular(L, e_u, lower=True, check_finite=False)
         return self.add(S.shape[0], logdet, float(zu @ zu), float(z1 @ zu), float(z1 @ z1))
 
     def add(self, n: int, logdet: float, uu: float | None, u1: float | None, oo: float) -> Summary:
@@ -138,13 +141,16 @@ class Posterior(ABC):
 
     def reading_variance(self, a: Footprint, noise_var: float | Array) -> Array:
         """Variance of new noisy readings ``a`` given the readings so far (incl. nugget)."""
-        return self.variance(a) + noise_var + self.model.nugget
+        return self.variance(a) + effective_noise(
+            np.asarray(noise_var, dtype=float), self.model.nugget, self.model.sill
+        )
 
     def level(self) -> tuple[float, float]:
         """The mean used and its standard error (GLS estimate, or the known mean)."""
         s = self.summary
         if self.estimate_mean and s.n > 0 and s.oo > 0:
             self._require_values()
+            check_level(s.uu, s.u1, s.oo)
             return self.mean + s.u1 / s.oo, 1.0 / math.sqrt(s.oo)
         return self.mean, 0.0
 
@@ -170,7 +176,9 @@ class Posterior(ABC):
     def predict_mean(self, area: Area) -> Array:
         """Posterior mean map ``(ny, nx)`` alone (Eq. 4), cheaper than :meth:`predict`."""
         self._require_values()
-        return self._mean(*self._grid_mean_terms(area))
+        ku, k1 = self._grid_mean_terms(area)
+        self._check(ku, k1, None)
+        return self._mean(ku, k1)
 
     def mean_variance(
         self, area: Area, cells: NDArray[np.bool_] | None = None, gram: Array | None = None
@@ -193,8 +201,13 @@ class Posterior(ABC):
         ku, k1, var = self._point_terms(np.atleast_2d(np.asarray(xy, dtype=float)))
         return self._combine(ku, k1, var)
 
+    def _check(self, ku: Array, k1: Array, var: Array | None) -> None:
+        """Refuse terms that break the exact bounds of :func:`~fieldsense.gp.numerics.check_terms`."""
+        check_terms(ku, k1, var, self.model.sill, self.summary.uu, self.summary.oo)
+
     def _combine(self, ku: Array, k1: Array, var: Array) -> Estimate:
         self._require_values()
+        self._check(ku, k1, var)
         level, level_std = self.level()
         mean = self._mean(ku, k1)
         if level_std > 0:

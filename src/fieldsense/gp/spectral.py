@@ -31,6 +31,7 @@ from scipy import linalg
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
+from fieldsense.gp.numerics import NumericalError, check_weight_variances, effective_noise
 from fieldsense.gp.posterior import Posterior, Summary
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -224,6 +225,18 @@ def _kernel_error(
     return float(np.max(np.abs(approx - exact)) / model.sill)
 
 
+def _cho_factor(a: Array, what: str) -> tuple[Array, bool]:
+    """``scipy.linalg.cho_factor`` (lower), refusing a matrix rounding left indefinite."""
+    try:
+        c, lower = linalg.cho_factor(a, lower=True)
+    except linalg.LinAlgError:
+        raise NumericalError(
+            f"spectral solver: the {what} is not positive definite in double precision; "
+            f"set [solver] method = 'dense' or raise [sensor] noise_std or [field] nugget"
+        ) from None
+    return np.asarray(c, dtype=np.float64), bool(lower)
+
+
 @dataclass(frozen=True)
 class Gain:
     """One batch's update of the weights' mean, for any values of its readings.
@@ -300,7 +313,7 @@ class SpectralPosterior(Posterior):
 
     def _condition(self, readings: Readings, gain: bool) -> tuple[SpectralPosterior, Gain | None]:
         H = self.basis.features(readings.footprint)
-        r = readings.noise_var + self.model.nugget
+        r = effective_noise(readings.noise_var, self.model.nugget, self.model.sill)
         u = self._residuals(readings)
         e1 = 1.0 - H @ (self.sigma @ self.b1)
         eu = None if u is None or not self.summary.has_values else u - H @ (self.sigma @ self.bu)
@@ -311,6 +324,7 @@ class SpectralPosterior(Posterior):
             sigma, summary = self._information(H, r, eu, e1)
         b1 = self.b1 + H.T @ (1.0 / r)
         bu = self.bu + H.T @ (u / r) if eu is not None and u is not None else self.bu
+        check_weight_variances(np.diag(sigma), "spectral solver")
         return replace(self, summary=summary, sigma=sigma, bu=bu, b1=b1), out
 
     def _woodbury(
@@ -321,7 +335,7 @@ class SpectralPosterior(Posterior):
         B = self.sigma @ H.T
         S = H @ B
         S[np.diag_indices_from(S)] += r
-        summary = self.summary.extend(S, eu, e1)
+        summary = self.summary.extend(S, eu, e1, r)
         K = np.asarray(np.linalg.solve(S, B.T).T, dtype=np.float64)
         sigma = self.sigma - K @ B.T
         z1 = np.asarray(np.linalg.solve(S, e1), dtype=np.float64)
@@ -337,11 +351,11 @@ class SpectralPosterior(Posterior):
         """
         eye = np.eye(self.basis.size)
         prior = self.summary.n == 0  # Sigma = I: no factorisation needed
-        old = (eye, True) if prior else linalg.cho_factor(self.sigma, lower=True)
+        old = (eye, True) if prior else _cho_factor(self.sigma, "posterior covariance")
         prec = eye.copy() if prior else linalg.cho_solve(old, eye)
         Hr = H / r[:, None]
         prec = prec + H.T @ Hr
-        new = linalg.cho_factor(0.5 * (prec + prec.T), lower=True)
+        new = _cho_factor(0.5 * (prec + prec.T), "information matrix")
         sigma = linalg.cho_solve(new, eye)
         logdet = (
             float(np.sum(np.log(r)))

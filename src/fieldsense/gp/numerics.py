@@ -1,0 +1,143 @@
+"""Numerical safeguards of both solvers: the noise floor and the checks that refuse.
+
+Double precision cannot resolve a readings' covariance ``C = Cov(v) + R`` whose noise is
+far below the field's variance: the Cholesky pivots (conditional variances, each at least
+the reading's own noise variance ``r_i``) are then computed from differences of numbers of
+the size of the sill, and vanish into rounding. Two measures keep every answer right or
+refused (issue 8):
+
+* **A stated noise floor.** Every reading is fused with the variance
+  ``max(sigma_n^2 + nugget, JITTER * sill)``, ``JITTER = 1e-10``: a standard deviation of
+  ``1e-5 sqrt(sill)`` (6e-5 degC for the default sill), far below any real sensor. It bounds
+  the condition number of ``C`` by ``trace(C) / min r <= n (1 + r_max / sill) / JITTER``
+  (``lambda_min(C) >= min r`` since ``Cov(v)`` is positive semi-definite). When the floor
+  changes a reading's variance, :func:`floor_note` gives the line the commands print.
+* **Checks of identities that hold in exact arithmetic** and fail only when rounding has
+  destroyed the answer; each raises :class:`NumericalError` (an
+  :class:`~fieldsense.errors.InputError`: one line naming the cause and the key to change):
+
+  - every Cholesky pivot satisfies ``L_ii^2 >= r_i`` (:func:`check_pivots`);
+  - the spectral weights' posterior variances lie in ``[0, 1]`` (their prior is ``N(0, I)``,
+    :func:`check_weight_variances`);
+  - by Cauchy-Schwarz in the ``C^-1`` inner product, ``|k' C^-1 u| <= sqrt(K(p,p) u'C^-1 u)``
+    and ``|k' C^-1 1| <= sqrt(K(p,p) 1'C^-1 1)`` at every point, and the GLS mean of the
+    normal equation ``(1'C^-1 1) beta = 1'C^-1 u`` obeys ``|beta| <= sqrt(uu / oo)``;
+    the known-mean variance is non-negative (:func:`check_terms`, :func:`check_level`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fieldsense._typing import Array
+from fieldsense.errors import InputError
+
+JITTER = 1e-10
+"""Smallest noise variance of a reading, relative to the sill (see the module docstring)."""
+
+_FIX = "raise [sensor] noise_std or [field] nugget, or lower [field] sill"
+_SLACK = 1e-6  # relative rounding allowance of the exact-arithmetic bounds
+
+
+class NumericalError(InputError):
+    """A solver's answer failed a check that holds in exact arithmetic: it is refused."""
+
+
+def noise_floor(sill: float) -> float:
+    """Smallest noise variance (degC^2) a reading is fused with: ``JITTER * sill``."""
+    return JITTER * sill
+
+
+def effective_noise(noise_var: Array, nugget: float, sill: float) -> Array:
+    """Noise variances ``(n,)`` the solvers use: ``max(sigma_n^2 + nugget, JITTER sill)``."""
+    return np.maximum(np.asarray(noise_var, dtype=float) + nugget, noise_floor(sill))
+
+
+def floor_note(noise_std: float, nugget: float, sill: float) -> str | None:
+    """The line to print when readings of ``noise_std`` (degC) are fused at the floor."""
+    floor = noise_floor(sill)
+    if noise_std**2 + nugget >= floor:
+        return None
+    return (
+        f"noise floor: readings are fused with noise_std {math.sqrt(floor):.3g} degC, not "
+        f"[sensor] noise_std = {noise_std:.3g} degC: below {JITTER:g} x [field] sill in "
+        f"variance the readings' covariance cannot be factorised accurately in double precision"
+    )
+
+
+def cholesky(S: Array, r: Array, what: str) -> Array:
+    """Lower Cholesky factor of ``S``, whose pivots must be at least ``r`` (see module)."""
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        raise NumericalError(
+            f"{what}: the readings' covariance is not positive definite in double precision; "
+            f"{_FIX}"
+        ) from None
+    check_pivots(np.diag(L), r, what)
+    return np.asarray(L, dtype=np.float64)
+
+
+def check_pivots(diag: Array, r: Array, what: str) -> None:
+    """Refuse a factor whose pivots ``diag**2`` fall below half the noise variances ``r``.
+
+    In exact arithmetic each pivot is a conditional variance ``Var(v_i | v_<i) >= r_i``.
+    """
+    bad = ~(diag**2 >= 0.5 * r)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise NumericalError(
+            f"{what}: pivot {i} of the readings' Cholesky factor is {float(diag[i]) ** 2:.3g}, "
+            f"below the reading's noise variance {float(r[i]):.3g} degC^2 (rounding); {_FIX}"
+        )
+
+
+def check_weight_variances(diag: Array, what: str) -> None:
+    """Refuse spectral weights whose posterior variances leave ``[0, 1]``."""
+    if not np.all((diag >= -_SLACK) & (diag <= 1.0 + _SLACK)):
+        lo, hi = float(np.min(diag)), float(np.max(diag))
+        raise NumericalError(
+            f"{what}: posterior variances of the spectral weights span [{lo:.3g}, {hi:.3g}], "
+            f"outside the prior's [0, 1] (rounding); set [solver] method = 'dense' or {_FIX}"
+        )
+
+
+def check_terms(
+    ku: Array, k1: Array, var: Array | None, sill: float, uu: float, oo: float
+) -> None:
+    """Refuse map terms that break the Cauchy-Schwarz bounds (see the module docstring).
+
+    ``ku = k' C^-1 u``, ``k1 = k' C^-1 1`` and ``var = K(0) - k' C^-1 k`` at some points;
+    ``uu``, ``oo`` the summary's ``u' C^-1 u`` and ``1' C^-1 1`` (``nan`` uu: no values).
+    """
+    top = 1.25 * sill  # the spectral kernel may exceed K(0) by its tolerance ([solver], <= 0.1)
+    checks = [("k' C^-1 1", k1, math.sqrt(top * max(oo, 0.0)))]
+    if math.isfinite(uu):
+        checks.append(("k' C^-1 u", ku, math.sqrt(top * max(uu, 0.0))))
+    for name, t, bound in checks:
+        worst = float(np.max(np.abs(t))) if t.size else 0.0
+        if not worst <= bound * (1.0 + _SLACK) + 1e-12 * math.sqrt(top):
+            raise NumericalError(
+                f"posterior mean: |{name}| reaches {worst:.3g}, above its exact bound "
+                f"{bound:.3g} (rounding); {_FIX}"
+            )
+    if var is not None and var.size and not float(np.min(var)) >= -1e-6 * sill:
+        raise NumericalError(
+            f"posterior variance: reaches {float(np.min(var)):.3g} degC^2 < 0 (rounding); {_FIX}"
+        )
+
+
+def check_level(uu: float, u1: float, oo: float) -> None:
+    """Refuse a GLS mean ``u1 / oo`` beyond ``sqrt(uu / oo)`` or from a non-positive ``oo``."""
+    if not (oo > 0 and math.isfinite(oo) and math.isfinite(u1)):
+        raise NumericalError(
+            f"mean level: the GLS normal equation (1' C^-1 1) beta = 1' C^-1 u has "
+            f"1' C^-1 1 = {oo:.3g}; {_FIX}, or set [field] estimate_mean = false"
+        )
+    if abs(u1 / oo) > math.sqrt(max(uu, 0.0) / oo) * (1.0 + _SLACK) + 1e-300:
+        raise NumericalError(
+            f"mean level: the GLS estimate {u1 / oo:.6g} degC from the prior mean breaks its "
+            f"exact bound {math.sqrt(max(uu, 0.0) / oo):.3g} (rounding); {_FIX}"
+        )
