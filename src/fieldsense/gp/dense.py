@@ -78,7 +78,7 @@ class DensePosterior(Posterior):
             return self
         fp = readings.footprint
         u = self._residuals(readings)
-        r = effective_noise(readings.noise_var, self.model.nugget, self.model.sill)
+        r = effective_noise(readings.noise_var, self.model.nugget, self.noise_floor())
         c22 = footprint_covariance(self.model, fp, fp)
         c22[np.diag_indices_from(c22)] += r
         n = self.chol.shape[0]

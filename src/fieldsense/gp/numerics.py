@@ -6,12 +6,15 @@ the reading's own noise variance ``r_i``) are then computed from differences of 
 the size of the sill, and vanish into rounding. Two measures keep every answer right or
 refused (issue 8):
 
-* **A stated noise floor.** Every reading is fused with the variance
+* **A stated noise floor.** The dense solver fuses every reading with the variance
   ``max(sigma_n^2 + nugget, JITTER * sill)``, ``JITTER = 1e-10``: a standard deviation of
   ``1e-5 sqrt(sill)`` (6e-5 degC for the default sill), far below any real sensor. It bounds
   the condition number of ``C`` by ``trace(C) / min r <= n (1 + r_max / sill) / JITTER``
-  (``lambda_min(C) >= min r`` since ``Cov(v)`` is positive semi-definite). When the floor
-  changes a reading's variance, :func:`floor_note` gives the line the commands print.
+  (``lambda_min(C) >= min r`` since ``Cov(v)`` is positive semi-definite). The spectral
+  solver's floor is its measured kernel error times the sill (at least ``JITTER``): below
+  it, the basis' own error, not the readings, would shape the map (tests/test_numerics.py
+  measures it). When a floor changes a reading's variance, :func:`floor_note` gives the
+  line the commands print.
 * **Checks of identities that hold in exact arithmetic** and fail only when rounding has
   destroyed the answer; each raises :class:`NumericalError` (an
   :class:`~fieldsense.errors.InputError`: one line naming the cause and the key to change):
@@ -50,20 +53,35 @@ def noise_floor(sill: float) -> float:
     return JITTER * sill
 
 
-def effective_noise(noise_var: Array, nugget: float, sill: float) -> Array:
-    """Noise variances ``(n,)`` the solvers use: ``max(sigma_n^2 + nugget, JITTER sill)``."""
-    return np.maximum(np.asarray(noise_var, dtype=float) + nugget, noise_floor(sill))
+def effective_noise(noise_var: Array, nugget: float, floor: float) -> Array:
+    """Noise variances ``(n,)`` the solvers use: ``max(sigma_n^2 + nugget, floor)``."""
+    return np.maximum(np.asarray(noise_var, dtype=float) + nugget, floor)
 
 
-def floor_note(noise_std: float, nugget: float, sill: float) -> str | None:
-    """The line to print when readings of ``noise_std`` (degC) are fused at the floor."""
-    floor = noise_floor(sill)
+def floor_note(noise_std: float, nugget: float, floor: float, reason: str) -> str | None:
+    """The line to print when readings of ``noise_std`` (degC) are fused at ``floor``
+    (degC^2) rather than at their own variance; ``reason`` says why the floor is there."""
     if noise_std**2 + nugget >= floor:
         return None
     return (
-        f"noise floor: readings are fused with noise_std {math.sqrt(floor):.3g} degC, not "
-        f"[sensor] noise_std = {noise_std:.3g} degC: below {JITTER:g} x [field] sill in "
-        f"variance the readings' covariance cannot be factorised accurately in double precision"
+        f"noise floor: readings are fused with noise_std {math.sqrt(max(floor - nugget, 0)):.3g}"
+        f" degC, not [sensor] noise_std = {noise_std:.3g} degC ({reason})"
+    )
+
+
+def dense_reason() -> str:
+    """Why the dense solver has a floor (for :func:`floor_note`)."""
+    return (
+        f"below {JITTER:g} x [field] sill the readings' covariance cannot be factorised "
+        f"accurately in double precision"
+    )
+
+
+def spectral_reason(kernel_error: float) -> str:
+    """Why the spectral solver's floor is its kernel error (for :func:`floor_note`)."""
+    return (
+        f"the spectral solver's kernel error, {kernel_error:.2g} x [field] sill, bounds the "
+        f"noise it resolves; set [solver] method = 'dense' to fuse at {JITTER:g} x sill"
     )
 
 
@@ -73,8 +91,7 @@ def cholesky(S: Array, r: Array, what: str) -> Array:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
         raise NumericalError(
-            f"{what}: the readings' covariance is not positive definite in double precision; "
-            f"{_FIX}"
+            f"{what}: the readings' covariance is not positive definite in double precision; {_FIX}"
         ) from None
     check_pivots(np.diag(L), r, what)
     return np.asarray(L, dtype=np.float64)
@@ -104,9 +121,7 @@ def check_weight_variances(diag: Array, what: str) -> None:
         )
 
 
-def check_terms(
-    ku: Array, k1: Array, var: Array | None, sill: float, uu: float, oo: float
-) -> None:
+def check_terms(ku: Array, k1: Array, var: Array | None, sill: float, uu: float, oo: float) -> None:
     """Refuse map terms that break the Cauchy-Schwarz bounds (see the module docstring).
 
     ``ku = k' C^-1 u``, ``k1 = k' C^-1 1`` and ``var = K(0) - k' C^-1 k`` at some points;

@@ -39,7 +39,15 @@ from scipy.linalg import solve_triangular
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
-from fieldsense.gp.numerics import check_level, check_terms, cholesky, effective_noise
+from fieldsense.gp.numerics import (
+    check_level,
+    check_terms,
+    cholesky,
+    dense_reason,
+    effective_noise,
+    floor_note,
+    noise_floor,
+)
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
 
@@ -142,8 +150,16 @@ class Posterior(ABC):
     def reading_variance(self, a: Footprint, noise_var: float | Array) -> Array:
         """Variance of new noisy readings ``a`` given the readings so far (incl. nugget)."""
         return self.variance(a) + effective_noise(
-            np.asarray(noise_var, dtype=float), self.model.nugget, self.model.sill
+            np.asarray(noise_var, dtype=float), self.model.nugget, self.noise_floor()
         )
+
+    def noise_floor(self) -> float:
+        """Smallest noise variance (degC^2) a reading is fused with (see gp.numerics)."""
+        return noise_floor(self.model.sill)
+
+    def floor_note(self, noise_std: float) -> str | None:
+        """The line to print when readings of ``noise_std`` (degC) are fused at the floor."""
+        return floor_note(noise_std, self.model.nugget, self.noise_floor(), dense_reason())
 
     def level(self) -> tuple[float, float]:
         """The mean used and its standard error (GLS estimate, or the known mean)."""
@@ -202,7 +218,7 @@ class Posterior(ABC):
         return self._combine(ku, k1, var)
 
     def _check(self, ku: Array, k1: Array, var: Array | None) -> None:
-        """Refuse terms that break the exact bounds of :func:`~fieldsense.gp.numerics.check_terms`."""
+        """Refuse terms breaking the bounds of :func:`~fieldsense.gp.numerics.check_terms`."""
         check_terms(ku, k1, var, self.model.sill, self.summary.uu, self.summary.oo)
 
     def _combine(self, ku: Array, k1: Array, var: Array) -> Estimate:

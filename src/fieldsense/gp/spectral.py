@@ -31,7 +31,14 @@ from scipy import linalg
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
-from fieldsense.gp.numerics import NumericalError, check_weight_variances, effective_noise
+from fieldsense.gp.numerics import (
+    JITTER,
+    NumericalError,
+    check_weight_variances,
+    effective_noise,
+    floor_note,
+    spectral_reason,
+)
 from fieldsense.gp.posterior import Posterior, Summary
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -293,6 +300,19 @@ class SpectralPosterior(Posterior):
             model, basis, mean, estimate_mean, Summary(), np.eye(m), np.zeros(m), np.zeros(m)
         )
 
+    def noise_floor(self) -> float:
+        """The measured kernel error times the sill (at least the dense floor): below it the
+        basis' own error, not the readings, would shape the map."""
+        return max(self.basis.kernel_error, JITTER) * self.model.sill
+
+    def floor_note(self, noise_std: float) -> str | None:
+        return floor_note(
+            noise_std,
+            self.model.nugget,
+            self.noise_floor(),
+            spectral_reason(self.basis.kernel_error),
+        )
+
     def condition(self, readings: Readings) -> SpectralPosterior:
         if len(readings) == 0:
             return self
@@ -313,7 +333,7 @@ class SpectralPosterior(Posterior):
 
     def _condition(self, readings: Readings, gain: bool) -> tuple[SpectralPosterior, Gain | None]:
         H = self.basis.features(readings.footprint)
-        r = effective_noise(readings.noise_var, self.model.nugget, self.model.sill)
+        r = effective_noise(readings.noise_var, self.model.nugget, self.noise_floor())
         u = self._residuals(readings)
         e1 = 1.0 - H @ (self.sigma @ self.b1)
         eu = None if u is None or not self.summary.has_values else u - H @ (self.sigma @ self.bu)
