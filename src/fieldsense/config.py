@@ -41,6 +41,16 @@ def _nonnegative(v: float) -> bool:
     return v >= 0
 
 
+# Bounds that keep every product of the computations finite in double precision (issue 8):
+# variances up to 1e30 degC^2, lengths up to 1e4 m above ground and 1e6 m for ranges.
+def _variance(v: float) -> bool:
+    return 1e-30 <= v <= 1e30
+
+
+def _height(v: float) -> bool:
+    return 0 < v <= 1e4
+
+
 @dataclass(frozen=True)
 class AreaConfig:
     size: tuple[float, float] = _key(
@@ -68,17 +78,24 @@ class FieldConfig:
         "choice",
         "gaussian|exponential|matern32|matern52|spherical",
     )
-    sill: float = _key(36.0, "degC^2", "sigma^2 of the smooth part", "number", "> 0", _positive)
+    sill: float = _key(
+        36.0, "degC^2", "sigma^2 of the smooth part", "number", "in [1e-30, 1e30]", _variance
+    )
     range: float = _key(
         0.646,
         "m",
         "a of K(d) = sill exp(-(d/a)^2) for the Gaussian model",
         "number",
-        "> 0",
-        _positive,
+        "in [1e-6, 1e6]",
+        lambda v: 1e-6 <= v <= 1e6,
     )
     nugget: float = _key(
-        0.0, "degC^2", "white variance below the footprint scale", "number", ">= 0", _nonnegative
+        0.0,
+        "degC^2",
+        "white variance below the footprint scale",
+        "number",
+        "in [0, 1e30]",
+        lambda v: 0 <= v <= 1e30,
     )
     mean: float = _key(30.0, "degC", "prior mean", "number")
     estimate_mean: bool = _key(True, "", "false: the mean is known and equal to `mean`", "bool")
@@ -96,7 +113,9 @@ class SensorConfig:
         lambda v: 0 < v < 180,
     )
     sigma_deg: float = _key(2.5, "deg", "sigma_s of Eq. 1", "number", "> 0", _positive)
-    noise_std: float = _key(0.5, "degC", "sigma_n", "number", "> 0", _positive)
+    noise_std: float = _key(
+        0.5, "degC", "sigma_n", "number", "in (0, 1e15]", lambda v: 0 < v <= 1e15
+    )
     rate_hz: float = _key(
         31.0, "Hz", "readings per second along the path", "number", "> 0", _positive
     )
@@ -112,8 +131,8 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class PlatformConfig:
-    height: float = _key(1.8, "m", "above ground", "number", "> 0", _positive)
-    speed: float = _key(0.3, "m/s", "maximum", "number", "> 0", _positive)
+    height: float = _key(1.8, "m", "above ground", "number", "in (0, 1e4]", _height)
+    speed: float = _key(0.3, "m/s", "maximum", "number", "in (0, 1e3]", lambda v: 0 < v <= 1e3)
     start: tuple[float, float] = _key((2.0, 2.0), "m", "start position (x, y)", "pair")
     budget_s: float = _key(120.0, "s", "of flight", "number", "> 0", _positive)
     decision_period_s: float = _key(
@@ -140,7 +159,12 @@ class PlannerConfig:
 class StaticConfig:
     count: int = _key(0, "", "static nodes, placed by greedy MI", "int", ">= 0", lambda v: v >= 0)
     height: float = _key(
-        1.8, "m", "nadir-looking infrared sensors like the mobile one", "number", "> 0", _positive
+        1.8,
+        "m",
+        "nadir-looking infrared sensors like the mobile one",
+        "number",
+        "in (0, 1e4]",
+        _height,
     )
     candidate_spacing: float = _key(
         0.2, "m", "lattice of candidate poses over the area", "number", "> 0", _positive
@@ -236,6 +260,16 @@ def _check_geometry(cfg: Config) -> None:
                 f"config [area].resolution: must divide size_{name} = {length} m into at least "
                 f"2 cells, got {cfg.area.resolution}"
             )
+    nodes = max(1, round(sx / cfg.static.candidate_spacing)) * max(
+        1, round(sy / cfg.static.candidate_spacing)
+    )
+    wanted = max(cfg.static.count, *cfg.study.static_counts)
+    if wanted > nodes:
+        raise ConfigError(
+            f"config [static].count / [study].static_counts: {wanted} static nodes exceed the "
+            f"{nodes} candidate poses of [static].candidate_spacing = "
+            f"{cfg.static.candidate_spacing} m; lower the count or the spacing"
+        )
     px, py = cfg.platform.start
     if not (x0 - 1e-9 <= px <= x1 + 1e-9 and y0 - 1e-9 <= py <= y1 + 1e-9):
         raise ConfigError(

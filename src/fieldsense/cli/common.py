@@ -40,6 +40,12 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="TOML configuration (default: the built-in defaults)",
     )
+    parser.add_argument(
+        "--max-memory",
+        metavar="SIZE",
+        help="refuse, before any work, a configuration whose estimated memory exceeds SIZE "
+        "(e.g. 8G, 512M; default: the machine's physical memory)",
+    )
 
 
 def write_with_plot(out: Path, text: str, plot: Path | None, draw: Callable[[Path], None]) -> None:
@@ -66,10 +72,21 @@ def command(sub: Any, name: str, help: str, *, config: bool = True) -> argparse.
 
 
 def load_config(args: argparse.Namespace) -> Config:
-    """The configuration the CONFIG argument names (defaults when absent)."""
-    from fieldsense import config
+    """The configuration the CONFIG argument names (defaults when absent), checked against
+    the memory and step budgets of ``args.command`` (``fieldsense.budgets``) before any work."""
+    from fieldsense import budgets, config
 
-    return config.load(args.config)
+    cfg = config.load(args.config)
+    budgets.check(cfg, args.command, max_memory(args))
+    return cfg
+
+
+def max_memory(args: argparse.Namespace) -> int | None:
+    """Bytes of the ``--max-memory`` option (``None``: the machine's physical memory)."""
+    from fieldsense.budgets import parse_size
+
+    text = getattr(args, "max_memory", None)
+    return None if text is None else parse_size(text)
 
 
 def add_log_options(c: argparse.ArgumentParser) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from fieldsense.cli.common import command
+from fieldsense.errors import InputError
 
 HELP = "print the full default configuration as TOML, with units"
 
@@ -24,6 +25,8 @@ def run(args: argparse.Namespace) -> int:
     from fieldsense.config import render
 
     text = render()
+    if args.out is not None and str(args.out) in ("", "."):
+        raise InputError(f"--out: must name a file, got {str(args.out)!r}")
     if args.out:
         from fieldsense.io.tables import atomic_write_text
 

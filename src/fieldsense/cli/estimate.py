@@ -75,6 +75,8 @@ def read_inputs(
     if len(table) == 0:
         raise InputError(f"{readings}: no usable readings ({'; '.join(report.lines())})")
     truth_values = read_field(truth, area=area)[0] if truth is not None else None
+    if truth_values is not None and not np.any(np.isfinite(truth_values)):
+        raise InputError(f"{truth}: the truth field has no finite values to score against")
     if nodes is not None:
         ids, poses = read_nodes(nodes, area)
         table = with_node_poses(table, ids, poses, str(nodes))
@@ -194,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
     from fieldsense.cli.estimate import estimate_from_files, score_from_files
 
     cfg = load_config(args)
+    if args.start is not None and not np.isfinite(args.start):
+        raise InputError(f"--start: must be a finite time (s), got {args.start}")
     out = Path(args.out)
     if args.out.endswith(("/", os.sep)) or out.is_dir():
         if args.truth is None:

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.cli.common import EPILOG
+from fieldsense.cli.common import EPILOG, load_config
 from fieldsense.errors import InputError
 
 if TYPE_CHECKING:
@@ -128,14 +128,13 @@ def _options(
 
 
 def _mosaic(args: argparse.Namespace) -> int:
-    from fieldsense import config
     from fieldsense.calibration.groundtruth import MAX_SUPERSAMPLE, mosaic
     from fieldsense.gp.prior import area_from_config
     from fieldsense.io.thermal import read_camera, read_poses
 
     if args.supersample is not None and not 1 <= args.supersample <= MAX_SUPERSAMPLE:
         raise InputError(f"--supersample: must be 1 to {MAX_SUPERSAMPLE}, got {args.supersample}")
-    cfg = config.load(args.config)
+    cfg = load_config(args)
     area = area_from_config(cfg)
     camera = read_camera(args.camera)
     table = read_poses(args.poses)

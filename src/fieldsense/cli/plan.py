@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     """Plan the path and write the mission."""
     import numpy as np
 
-    from fieldsense.gp.prior import area_from_config
+    from fieldsense.gp.prior import area_from_config, sensor_from_config
     from fieldsense.io.missions import MissionOptions, check_target, parse_origin, write_mission
     from fieldsense.io.tables import read_nodes
     from fieldsense.planning.mission import plan_mission
@@ -98,6 +98,11 @@ def run(args: argparse.Namespace) -> int:
         firmware=args.firmware,
     )
     nodes = read_nodes(args.nodes, area_from_config(cfg))[1] if args.nodes else None
+    if nodes is not None:
+        try:  # the configured sensor must see the ground from every node
+            sensor_from_config(cfg).footprint(nodes)
+        except ValueError as exc:
+            raise InputError(f"--nodes {args.nodes}: {exc}") from None
     mission = plan_mission(cfg, args.planner, nodes)
     plan = mission.plan
     write_mission(args.out, plan.t, plan.path, origin, fmt, options=options)

@@ -20,7 +20,7 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fieldsense.cli.common import EPILOG, write_with_plot
+from fieldsense.cli.common import EPILOG, load_config, write_with_plot
 from fieldsense.config import toml_value
 
 if TYPE_CHECKING:
@@ -62,11 +62,10 @@ def add_parser(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``fieldsense psf``; returns the exit status (0)."""
-    from fieldsense import config
     from fieldsense.calibration.psf import fit_psf
     from fieldsense.errors import InputError
 
-    cfg = config.load(args.config)
+    cfg = load_config(args)
     angle, response, background = read_sweep(args.sweep)
     try:
         fit = fit_psf(angle, response, background, fit_centre=not args.no_offset)

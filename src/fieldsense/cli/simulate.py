@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fieldsense.cli.common import EPILOG, add_config_argument
+from fieldsense.cli.common import EPILOG, add_config_argument, load_config
 from fieldsense.errors import InputError
 
 HELP = "run a Monte-Carlo study: static counts x planners x runs, RMSE over time (Fig. 8)"
@@ -37,7 +37,6 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study and write its outputs."""
-    from fieldsense import config
     from fieldsense.study.report import (
         claims,
         collect,
@@ -48,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
 
-    cfg = config.load(args.config)
+    cfg = load_config(args)
     if args.runs is not None:
         if args.runs < 1:
             raise InputError(f"--runs: must be an integer >= 1, got {args.runs}")

@@ -69,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("no FIELD files given (NetCDF fields to pool)")
     if args.bins is not None and args.bins < 1:
         raise InputError(f"--bins: must be a positive integer, got {args.bins}")
+    if args.bins is not None:
+        from fieldsense.budgets import check_count
+
+        check_count("--bins", args.bins, 64, None)  # a few float64 arrays per bin
     if args.max_lag is not None and not 0 < args.max_lag < float("inf"):
         raise InputError(f"--max-lag: must be a finite distance > 0 (m), got {args.max_lag}")
     values, spacing = read_fields(paths, args.variable)
