@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -78,7 +79,28 @@ def load_config(args: argparse.Namespace) -> Config:
 
     cfg = config.load(args.config)
     budgets.check(cfg, args.command, max_memory(args))
+    note = noise_note(cfg)
+    if note is not None and args.command != "estimate":  # estimate states the exact floor
+        print(f"fieldsense {args.command}: {note}", file=sys.stderr)
     return cfg
+
+
+def noise_note(cfg: Config) -> str | None:
+    """The line stating the noise floor readings of ``cfg`` are fused with, if it applies:
+    the dense floor, or the spectral solver's (at most its tolerance times the sill)."""
+    from fieldsense.gp.numerics import JITTER, dense_reason, floor_note
+
+    s, f = cfg.sensor, cfg.field
+    if cfg.solver.method == "dense":
+        return floor_note(s.noise_std, f.nugget, JITTER * f.sill, dense_reason())
+    return floor_note(
+        s.noise_std,
+        f.nugget,
+        max(cfg.solver.tolerance, JITTER) * f.sill,
+        f"up to this with the spectral solver, whose kernel error, at most [solver] tolerance "
+        f"x [field] sill, bounds the noise it resolves; [solver] method = 'dense' fuses at "
+        f"{JITTER:g} x sill",
+    )
 
 
 def max_memory(args: argparse.Namespace) -> int | None:

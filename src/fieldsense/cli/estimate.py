@@ -9,6 +9,7 @@ past the border is modelled, not clipped.
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -130,7 +131,11 @@ def estimate_from_files(
     obs = observations(table.poses(), table.value, cfg, str(readings))
     lower, upper = extent([obs.footprint], area)
     order = np.argsort(table.t, kind="stable")
-    post = condition_in_chunks(prior_from_config(cfg, lower, upper), obs[order])
+    prior = prior_from_config(cfg, lower, upper)
+    note = prior.floor_note(cfg.sensor.noise_std)  # stated before the work, and in the file
+    if note is not None:
+        print(f"fieldsense estimate: {note}", file=sys.stderr)
+    post = condition_in_chunks(prior, obs[order])
     est = post.predict(area)
     score = rmse(est.mean, truth_values) if truth_values is not None else None
     variables = {"mean": est.mean, "std": est.std}
@@ -147,6 +152,8 @@ def estimate_from_files(
     }
     if score is not None:
         attrs["rmse_degC"] = score
+    if note is not None:
+        attrs["noise_floor"] = note
     write_fields(out, area, variables, attrs=attrs)
     return EstimateResult(est, report, type(post).__name__, score, out)
 
