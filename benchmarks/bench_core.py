@@ -127,6 +127,48 @@ def bench_fusion(repeats: int) -> None:
     )
 
 
+def bench_dense(repeats: int) -> None:
+    """The exact solver against scikit-learn at N = 5,000 point readings (issue 11): one
+    Cholesky factorisation and triangular solves each, maps at the 80 x 80 cells, same data;
+    equal accuracy is shown by the largest difference of the maps."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    from fieldsense.sensing.readings import field_values
+
+    cfg = Config()
+    area = area_from_config(cfg)
+    model = model_from_config(cfg)
+    rng = np.random.default_rng(1)
+    truth = GridSampler.build(model, area).sample(rng, 1, 30.0)[0]
+    xy = rng.uniform(0.0, 4.0, (5000, 2))
+    readings = observe(PointSensor(cfg.sensor.noise_std), Poses.nadir(xy, 1.0))
+    values = field_values(truth, area, readings.footprint) + rng.normal(0, 0.5, len(xy))
+    readings = readings.with_values(values)
+
+    def ours() -> tuple[np.ndarray, np.ndarray]:
+        prior = make_prior(model, [0.0, 0.0], [4.0, 4.0], mean=30.0, method="dense")
+        est = prior.condition(readings).predict(area)
+        return est.mean, est.std
+
+    kernel = ConstantKernel(model.sill, "fixed") * RBF(model.range / math.sqrt(2), "fixed")
+
+    def sklearn() -> tuple[np.ndarray, np.ndarray]:
+        gpr = GaussianProcessRegressor(kernel, alpha=0.25, optimizer=None)
+        gpr.fit(xy, values - 30.0)
+        mu, sd = gpr.predict(area.cells, return_std=True)
+        return mu.reshape(area.shape) + 30.0, sd.reshape(area.shape)
+
+    t_ours = median_time(ours, repeats)
+    t_sk = median_time(sklearn, repeats)
+    (m1, s1), (m2, s2) = ours(), sklearn()
+    print(
+        f"dense solver, 5,000 point readings into 80 x 80 mean and std: fieldsense "
+        f"{t_ours:.2f} s, scikit-learn {t_sk:.2f} s, ratio {t_ours / t_sk:.2f}; largest "
+        f"difference: mean {np.abs(m1 - m2).max():.1e} degC, std {np.abs(s1 - s2).max():.1e} degC"
+    )
+
+
 def bench_fields(repeats: int) -> None:
     cfg = Config()
     sampler = GridSampler.build(model_from_config(cfg), area_from_config(cfg))
@@ -166,12 +208,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7, help="runs per figure (median)")
     parser.add_argument("--skip-outdoor", action="store_true")
+    parser.add_argument("--only-dense", action="store_true", help="the dense solver's line only")
+    parser.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     args = parser.parse_args()
-    bench_mi_decision(args.repeats)
-    bench_fusion(max(3, args.repeats // 2))
-    bench_fields(args.repeats)
-    if not args.skip_outdoor:
-        bench_outdoor()
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    with threadpool_limits(limits=args.threads):
+        libs = ", ".join(f"{i['internal_api']} {i['num_threads']}" for i in threadpool_info())
+        print(f"BLAS threads: {libs}")
+        if args.only_dense:
+            bench_dense(args.repeats)
+            return
+        bench_mi_decision(args.repeats)
+        bench_fusion(max(3, args.repeats // 2))
+        bench_dense(max(3, args.repeats // 2))
+        bench_fields(args.repeats)
+        if not args.skip_outdoor:
+            bench_outdoor()
 
 
 if __name__ == "__main__":

@@ -88,7 +88,7 @@ def load_config(args: argparse.Namespace) -> Config:
 def noise_note(cfg: Config) -> str | None:
     """The line stating the noise floor readings of ``cfg`` are fused with, if it applies:
     the dense floor, or the spectral solver's (at most its tolerance times the sill)."""
-    from fieldsense.gp.numerics import JITTER, dense_reason, floor_note
+    from fieldsense.gp.numerics import JITTER, SPECTRAL_FLOOR, dense_reason, floor_note
 
     s, f = cfg.sensor, cfg.field
     if cfg.solver.method == "dense":
@@ -96,10 +96,10 @@ def noise_note(cfg: Config) -> str | None:
     return floor_note(
         s.noise_std,
         f.nugget,
-        max(cfg.solver.tolerance, JITTER) * f.sill,
+        max(SPECTRAL_FLOOR * cfg.solver.tolerance, JITTER) * f.sill,
         f"up to this with the spectral solver, whose kernel error, at most [solver] tolerance "
-        f"x [field] sill, bounds the noise it resolves; [solver] method = 'dense' fuses at "
-        f"{JITTER:g} x sill",
+        f"x [field] sill, bounds the noise it resolves to {SPECTRAL_FLOOR:g} of it; "
+        f"[solver] method = 'dense' fuses at {JITTER:g} x sill",
     )
 
 

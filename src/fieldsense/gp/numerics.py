@@ -11,10 +11,10 @@ refused (issue 8):
   ``1e-5 sqrt(sill)`` (6e-5 degC for the default sill), far below any real sensor. It bounds
   the condition number of ``C`` by ``trace(C) / min r <= n (1 + r_max / sill) / JITTER``
   (``lambda_min(C) >= min r`` since ``Cov(v)`` is positive semi-definite). The spectral
-  solver's floor is its measured kernel error times the sill (at least ``JITTER``): below
-  it, the basis' own error, not the readings, would shape the map (tests/test_numerics.py
-  measures it). When a floor changes a reading's variance, :func:`floor_note` gives the
-  line the commands print.
+  solver's floor is :data:`SPECTRAL_FLOOR` times its measured kernel error times the sill
+  (at least ``JITTER``): far below it, the basis' own error, not the readings, shapes the
+  map (tests/test_numerics.py measures it). When a floor changes a reading's variance,
+  :func:`floor_note` gives the line the commands print.
 * **Checks of identities that hold in exact arithmetic** and fail only when rounding has
   destroyed the answer; each raises :class:`NumericalError` (an
   :class:`~fieldsense.errors.InputError`: one line naming the cause and the key to change):
@@ -39,6 +39,14 @@ from fieldsense.errors import InputError
 
 JITTER = 1e-10
 """Smallest noise variance of a reading, relative to the sill (see the module docstring)."""
+
+SPECTRAL_FLOOR = 0.1
+"""The spectral solver's noise floor relative to its measured kernel error (times the sill).
+
+Measured with tests/test_numerics.py's cells at sill 1, ranges 0.3 and 1e3 of the area
+(noise 1e-6 and 1e-14): largest map error 4e-9 of the data's scale at 0.1, 3e-8 at 0.01,
+3e-5 at 1e-3, 4e-2 at the dense floor (2e-4): the basis' error shapes the map below it.
+"""
 
 _FIX = "raise [sensor] noise_std or [field] nugget, or lower [field] sill"
 _SLACK = 1e-6  # relative rounding allowance of the exact-arithmetic bounds
@@ -81,7 +89,8 @@ def spectral_reason(kernel_error: float) -> str:
     """Why the spectral solver's floor is its kernel error (for :func:`floor_note`)."""
     return (
         f"the spectral solver's kernel error, {kernel_error:.2g} x [field] sill, bounds the "
-        f"noise it resolves; set [solver] method = 'dense' to fuse at {JITTER:g} x sill"
+        f"noise it resolves to {SPECTRAL_FLOOR:g} of it; set [solver] method = 'dense' to "
+        f"fuse at {JITTER:g} x sill"
     )
 
 

@@ -33,6 +33,7 @@ from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     JITTER,
+    SPECTRAL_FLOOR,
     NumericalError,
     check_weight_variances,
     effective_noise,
@@ -301,9 +302,9 @@ class SpectralPosterior(Posterior):
         )
 
     def noise_floor(self) -> float:
-        """The measured kernel error times the sill (at least the dense floor): below it the
-        basis' own error, not the readings, would shape the map."""
-        return max(self.basis.kernel_error, JITTER) * self.model.sill
+        """``SPECTRAL_FLOOR`` times the measured kernel error times the sill (at least the
+        dense floor): far below it the basis' own error, not the readings, shapes the map."""
+        return max(SPECTRAL_FLOOR * self.basis.kernel_error, JITTER) * self.model.sill
 
     def floor_note(self, noise_std: float) -> str | None:
         return floor_note(
