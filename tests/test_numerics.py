@@ -222,3 +222,31 @@ def test_spectral_prior_is_the_spectral_solver() -> None:
     """The matrix's spectral cells really use the spectral solver when it is built."""
     prior = make_prior(Gaussian(1.0, 0.3), [0.0, 0.0], [SIDE, SIDE], method="spectral")
     assert isinstance(prior, SpectralPosterior)
+
+
+@pytest.mark.parametrize("method", ["dense", "spectral"])
+def test_identical_readings_at_tiny_noise(method: str) -> None:
+    """Issue 8: 1,000 identical readings at noise 1e-12 raised LinAlgError in both solvers.
+    Oracle (closed form, C = sill 11' + r I): the GLS level is the readings' average and
+    so is the mean everywhere; the variance at the pose is sill r / (n sill + r) +
+    r^2 / (n (n sill + r)) with r the stated effective noise variance."""
+    n, sill = 1000, 36.0
+    rng = np.random.default_rng(1000)
+    xy = np.full((n, 2), 0.5)
+    v = 25.0 + 1e-12 * rng.standard_normal(n)
+    prior = make_prior(
+        Gaussian(sill, 0.3), [0.0, 0.0], [SIDE, SIDE], mean=MU0, estimate_mean=True, method=method
+    )
+    post = prior.condition(observe(PointSensor(1e-12), Poses.nadir(xy, 1.0), v))
+    try:
+        est = post.predict_points(np.array([[0.5, 0.5], [0.1, 0.9]]))
+    except InputError as exc:  # the spectral solver may refuse, pointing to the dense one
+        text = str(exc)
+        assert method == "spectral"
+        assert "[solver] method = 'dense'" in text
+        return
+    r = post.noise_floor()
+    assert est.level == pytest.approx(float(np.mean(v)), abs=1e-9)
+    np.testing.assert_allclose(est.mean, np.mean(v), atol=1e-6)
+    var = sill * r / (n * sill + r) + r**2 / (n * (n * sill + r))
+    assert est.std[0] == pytest.approx(math.sqrt(var), rel=1e-2)

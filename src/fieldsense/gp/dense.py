@@ -114,7 +114,8 @@ class DensePosterior(Posterior):
 
     def _whiten(self, k: Array) -> Array:
         """``L^-1 k`` for cross-covariances ``k (n, m)`` with the readings."""
-        return solve_triangular(self.chol, k, lower=True)
+        w: Array = solve_triangular(self.chol, k, lower=True, check_finite=False)
+        return w
 
     def covariance(self, a: Footprint, b: Footprint | None = None) -> Array:
         b = a if b is None else b
@@ -135,7 +136,8 @@ class DensePosterior(Posterior):
         if not self.chol.shape[0]:
             return prior
         wa = self._whiten(footprint_covariance(self.model, self.footprint, a))
-        return prior - np.sum(wa * wa, axis=0)
+        out: Array = prior - np.sum(wa * wa, axis=0)
+        return out
 
     def _point_terms(self, xy: Array) -> tuple[Array, Array, Array]:
         prior = np.full(xy.shape[0], self.model.sill)

@@ -48,7 +48,10 @@ Measured with tests/test_numerics.py's cells at sill 1, ranges 0.3 and 1e3 of th
 3e-5 at 1e-3, 4e-2 at the dense floor (2e-4): the basis' error shapes the map below it.
 """
 
-_FIX = "raise [sensor] noise_std or [field] nugget, or lower [field] sill"
+FIX = "raise [sensor] noise_std or [field] nugget, or lower [field] sill"
+"""What a refusal suggests changing."""
+SPECTRAL_FIX = "set [solver] method = 'dense', or " + FIX
+"""What a refusal of the spectral solver's answer suggests changing."""
 _SLACK = 1e-6  # relative rounding allowance of the exact-arithmetic bounds
 
 
@@ -94,19 +97,20 @@ def spectral_reason(kernel_error: float) -> str:
     )
 
 
-def cholesky(S: Array, r: Array, what: str) -> Array:
-    """Lower Cholesky factor of ``S``, whose pivots must be at least ``r`` (see module)."""
+def cholesky(S: Array, r: Array, what: str, fix: str = FIX) -> Array:
+    """Lower Cholesky factor of ``S``, whose pivots must be at least ``r`` (see module);
+    ``what`` names the solver and ``fix`` what a refusal suggests."""
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
         raise NumericalError(
-            f"{what}: the readings' covariance is not positive definite in double precision; {_FIX}"
+            f"{what}: the readings' covariance is not positive definite in double precision; {fix}"
         ) from None
-    check_pivots(np.diag(L), r, what)
+    check_pivots(np.diag(L), r, what, fix)
     return np.asarray(L, dtype=np.float64)
 
 
-def check_pivots(diag: Array, r: Array, what: str) -> None:
+def check_pivots(diag: Array, r: Array, what: str, fix: str = FIX) -> None:
     """Refuse a factor whose pivots ``diag**2`` fall below half the noise variances ``r``.
 
     In exact arithmetic each pivot is a conditional variance ``Var(v_i | v_<i) >= r_i``.
@@ -116,7 +120,7 @@ def check_pivots(diag: Array, r: Array, what: str) -> None:
         i = int(np.flatnonzero(bad)[0])
         raise NumericalError(
             f"{what}: pivot {i} of the readings' Cholesky factor is {float(diag[i]) ** 2:.3g}, "
-            f"below the reading's noise variance {float(r[i]):.3g} degC^2 (rounding); {_FIX}"
+            f"below the reading's noise variance {float(r[i]):.3g} degC^2 (rounding); {fix}"
         )
 
 
@@ -126,15 +130,18 @@ def check_weight_variances(diag: Array, what: str) -> None:
         lo, hi = float(np.min(diag)), float(np.max(diag))
         raise NumericalError(
             f"{what}: posterior variances of the spectral weights span [{lo:.3g}, {hi:.3g}], "
-            f"outside the prior's [0, 1] (rounding); set [solver] method = 'dense' or {_FIX}"
+            f"outside the prior's [0, 1] (rounding); {SPECTRAL_FIX}"
         )
 
 
-def check_terms(ku: Array, k1: Array, var: Array | None, sill: float, uu: float, oo: float) -> None:
+def check_terms(
+    ku: Array, k1: Array, var: Array | None, sill: float, uu: float, oo: float, fix: str = FIX
+) -> None:
     """Refuse map terms that break the Cauchy-Schwarz bounds (see the module docstring).
 
     ``ku = k' C^-1 u``, ``k1 = k' C^-1 1`` and ``var = K(0) - k' C^-1 k`` at some points;
-    ``uu``, ``oo`` the summary's ``u' C^-1 u`` and ``1' C^-1 1`` (``nan`` uu: no values).
+    ``uu``, ``oo`` the summary's ``u' C^-1 u`` and ``1' C^-1 1`` (``nan`` uu: no values);
+    ``fix`` what the refusal suggests.
     """
     top = 1.25 * sill  # the spectral kernel may exceed K(0) by its tolerance ([solver], <= 0.1)
     checks = [("k' C^-1 1", k1, math.sqrt(top * max(oo, 0.0)))]
@@ -145,23 +152,23 @@ def check_terms(ku: Array, k1: Array, var: Array | None, sill: float, uu: float,
         if not worst <= bound * (1.0 + _SLACK) + 1e-12 * math.sqrt(top):
             raise NumericalError(
                 f"posterior mean: |{name}| reaches {worst:.3g}, above its exact bound "
-                f"{bound:.3g} (rounding); {_FIX}"
+                f"{bound:.3g} (rounding); {fix}"
             )
     if var is not None and var.size and not float(np.min(var)) >= -1e-6 * sill:
         raise NumericalError(
-            f"posterior variance: reaches {float(np.min(var)):.3g} degC^2 < 0 (rounding); {_FIX}"
+            f"posterior variance: reaches {float(np.min(var)):.3g} degC^2 < 0 (rounding); {fix}"
         )
 
 
-def check_level(uu: float, u1: float, oo: float) -> None:
+def check_level(uu: float, u1: float, oo: float, fix: str = FIX) -> None:
     """Refuse a GLS mean ``u1 / oo`` beyond ``sqrt(uu / oo)`` or from a non-positive ``oo``."""
     if not (oo > 0 and math.isfinite(oo) and math.isfinite(u1)):
         raise NumericalError(
             f"mean level: the GLS normal equation (1' C^-1 1) beta = 1' C^-1 u has "
-            f"1' C^-1 1 = {oo:.3g}; {_FIX}, or set [field] estimate_mean = false"
+            f"1' C^-1 1 = {oo:.3g}; {fix}, or set [field] estimate_mean = false"
         )
     if abs(u1 / oo) > math.sqrt(max(uu, 0.0) / oo) * (1.0 + _SLACK) + 1e-300:
         raise NumericalError(
             f"mean level: the GLS estimate {u1 / oo:.6g} degC from the prior mean breaks its "
-            f"exact bound {math.sqrt(max(uu, 0.0) / oo):.3g} (rounding); {_FIX}"
+            f"exact bound {math.sqrt(max(uu, 0.0) / oo):.3g} (rounding); {fix}"
         )

@@ -40,6 +40,7 @@ from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
+    FIX,
     check_level,
     check_terms,
     cholesky,
@@ -88,10 +89,11 @@ class Summary:
     oo: float = 0.0
     has_values: bool = True
 
-    def extend(self, S: Array, e_u: Array | None, e_1: Array, r: Array) -> Summary:
+    def extend(self, S: Array, e_u: Array | None, e_1: Array, r: Array, fix: str = FIX) -> Summary:
         """The summary after a batch with conditional covariance ``S`` and innovations;
-        ``r`` are the batch's noise variances, which bound the pivots from below."""
-        L = cholesky(S, r, "solver")
+        ``r`` are the batch's noise variances, which bound the pivots from below (a
+        refusal suggests ``fix``)."""
+        L = cholesky(S, r, "solver", fix)
         z1 = solve_triangular(L, e_1, lower=True, check_finite=False)
         logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
         if e_u is None:
@@ -166,7 +168,7 @@ class Posterior(ABC):
         s = self.summary
         if self.estimate_mean and s.n > 0 and s.oo > 0:
             self._require_values()
-            check_level(s.uu, s.u1, s.oo)
+            check_level(s.uu, s.u1, s.oo, self._fix())
             return self.mean + s.u1 / s.oo, 1.0 / math.sqrt(s.oo)
         return self.mean, 0.0
 
@@ -219,7 +221,11 @@ class Posterior(ABC):
 
     def _check(self, ku: Array, k1: Array, var: Array | None) -> None:
         """Refuse terms breaking the bounds of :func:`~fieldsense.gp.numerics.check_terms`."""
-        check_terms(ku, k1, var, self.model.sill, self.summary.uu, self.summary.oo)
+        check_terms(ku, k1, var, self.model.sill, self.summary.uu, self.summary.oo, self._fix())
+
+    def _fix(self) -> str:
+        """What a refusal of this solver's answer suggests changing."""
+        return FIX
 
     def _combine(self, ku: Array, k1: Array, var: Array) -> Estimate:
         self._require_values()

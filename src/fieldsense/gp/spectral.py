@@ -33,6 +33,7 @@ from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     JITTER,
+    SPECTRAL_FIX,
     SPECTRAL_FLOOR,
     NumericalError,
     check_weight_variances,
@@ -240,7 +241,7 @@ def _cho_factor(a: Array, what: str) -> tuple[Array, bool]:
     except linalg.LinAlgError:
         raise NumericalError(
             f"spectral solver: the {what} is not positive definite in double precision; "
-            f"set [solver] method = 'dense' or raise [sensor] noise_std or [field] nugget"
+            f"{SPECTRAL_FIX}"
         ) from None
     return np.asarray(c, dtype=np.float64), bool(lower)
 
@@ -314,6 +315,9 @@ class SpectralPosterior(Posterior):
             spectral_reason(self.basis.kernel_error),
         )
 
+    def _fix(self) -> str:
+        return SPECTRAL_FIX
+
     def condition(self, readings: Readings) -> SpectralPosterior:
         if len(readings) == 0:
             return self
@@ -356,7 +360,7 @@ class SpectralPosterior(Posterior):
         B = self.sigma @ H.T
         S = H @ B
         S[np.diag_indices_from(S)] += r
-        summary = self.summary.extend(S, eu, e1, r)
+        summary = self.summary.extend(S, eu, e1, r, SPECTRAL_FIX)
         K = np.asarray(np.linalg.solve(S, B.T).T, dtype=np.float64)
         sigma = self.sigma - K @ B.T
         z1 = np.asarray(np.linalg.solve(S, e1), dtype=np.float64)
