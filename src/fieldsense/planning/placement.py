@@ -32,6 +32,7 @@ from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.poses import Poses
+from fieldsense.gp.numerics import effective_noise
 from fieldsense.gp.posterior import Posterior
 from fieldsense.planning.information import TIE_NATS
 from fieldsense.sensing.readings import Readings
@@ -63,9 +64,12 @@ class Placement:
 
 
 def candidate_covariance(prior: Posterior, candidates: Readings) -> Array:
-    """Covariance of the candidate readings, noise and nugget included (Eq. 7)."""
+    """Covariance of the candidate readings, noise and nugget included (Eq. 7), at the
+    solver's noise floor like every fused reading (:mod:`fieldsense.gp.numerics`)."""
     cov = prior.covariance(candidates.footprint)
-    cov[np.diag_indices_from(cov)] += candidates.noise_var + prior.model.nugget
+    cov[np.diag_indices_from(cov)] += effective_noise(
+        candidates.noise_var, prior.model.nugget, prior.noise_floor()
+    )
     return 0.5 * (cov + cov.T)
 
 
