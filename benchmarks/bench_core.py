@@ -127,7 +127,7 @@ def bench_fusion(repeats: int) -> None:
     )
 
 
-def bench_dense(repeats: int) -> None:
+def bench_dense(repeats: int, cond_only: bool = False) -> None:
     """The exact solver against scikit-learn at N = 5,000 point readings (issue 11): one
     Cholesky factorisation and triangular solves each, maps at the 80 x 80 cells, same data;
     equal accuracy is shown by the largest difference of the maps."""
@@ -159,6 +159,14 @@ def bench_dense(repeats: int) -> None:
         mu, sd = gpr.predict(area.cells, return_std=True)
         return mu.reshape(area.shape) + 30.0, sd.reshape(area.shape)
 
+    def condition() -> object:
+        prior = make_prior(model, [0.0, 0.0], [4.0, 4.0], mean=30.0, method="dense")
+        return prior.condition(readings)
+
+    t_cond = median_time(condition, repeats)
+    print(f"dense solver, conditioning alone on 5,000 point readings: {t_cond:.2f} s")
+    if cond_only:
+        return
     t_ours = median_time(ours, repeats)
     t_sk = median_time(sklearn, repeats)
     (m1, s1), (m2, s2) = ours(), sklearn()
@@ -208,7 +216,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7, help="runs per figure (median)")
     parser.add_argument("--skip-outdoor", action="store_true")
-    parser.add_argument("--only-dense", action="store_true", help="the dense solver's line only")
+    parser.add_argument("--only-dense", action="store_true", help="the dense solver's lines only")
+    parser.add_argument(
+        "--only-conditioning", action="store_true", help="the dense solver's conditioning only"
+    )
     parser.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     args = parser.parse_args()
     from threadpoolctl import threadpool_info, threadpool_limits
@@ -216,8 +227,8 @@ def main() -> None:
     with threadpool_limits(limits=args.threads):
         libs = ", ".join(f"{i['internal_api']} {i['num_threads']}" for i in threadpool_info())
         print(f"BLAS threads: {libs}")
-        if args.only_dense:
-            bench_dense(args.repeats)
+        if args.only_dense or args.only_conditioning:
+            bench_dense(args.repeats, args.only_conditioning)
             return
         bench_mi_decision(args.repeats)
         bench_fusion(max(3, args.repeats // 2))
