@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -44,6 +45,12 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="TOML configuration (default: the built-in defaults)",
     )
+    parser.add_argument(
+        "--max-memory",
+        metavar="SIZE",
+        help="refuse, before any work, a configuration whose estimated memory exceeds SIZE "
+        "(e.g. 8G, 512M; default: the machine's physical memory)",
+    )
 
 
 def write_with_plot(out: Path, text: str, plot: Path | None, draw: Callable[[Path], None]) -> None:
@@ -70,10 +77,42 @@ def command(sub: Any, name: str, help: str, *, config: bool = True) -> argparse.
 
 
 def load_config(args: argparse.Namespace) -> Config:
-    """The configuration the CONFIG argument names (defaults when absent)."""
-    from fieldsense import config
+    """The configuration the CONFIG argument names (defaults when absent), checked against
+    the memory and step budgets of ``args.command`` (``fieldsense.budgets``) before any work."""
+    from fieldsense import budgets, config
 
-    return config.load(args.config)
+    cfg = config.load(args.config)
+    budgets.check(cfg, args.command, max_memory(args))
+    note = noise_note(cfg)
+    if note is not None and args.command != "estimate":  # estimate states the exact floor
+        print(f"fieldsense {args.command}: {note}", file=sys.stderr)
+    return cfg
+
+
+def noise_note(cfg: Config) -> str | None:
+    """The line stating the noise floor readings of ``cfg`` are fused with, if it applies:
+    the dense floor, or the spectral solver's (at most its tolerance times the sill)."""
+    from fieldsense.gp.numerics import JITTER, SPECTRAL_FLOOR, dense_reason, floor_note
+
+    s, f = cfg.sensor, cfg.field
+    if cfg.solver.method == "dense":
+        return floor_note(s.noise_std, f.nugget, JITTER * f.sill, dense_reason())
+    return floor_note(
+        s.noise_std,
+        f.nugget,
+        max(SPECTRAL_FLOOR * cfg.solver.tolerance, JITTER) * f.sill,
+        f"up to this with the spectral solver, whose kernel error, at most [solver] tolerance "
+        f"x [field] sill, bounds the noise it resolves to {SPECTRAL_FLOOR:g} of it; "
+        f"[solver] method = 'dense' fuses at {JITTER:g} x sill",
+    )
+
+
+def max_memory(args: argparse.Namespace) -> int | None:
+    """Bytes of the ``--max-memory`` option (``None``: the machine's physical memory)."""
+    from fieldsense.budgets import parse_size
+
+    text = getattr(args, "max_memory", None)
+    return None if text is None else parse_size(text)
 
 
 def add_log_options(c: argparse.ArgumentParser) -> None:

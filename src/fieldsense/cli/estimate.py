@@ -9,6 +9,7 @@ past the border is modelled, not clipped.
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -89,6 +90,8 @@ def read_inputs(
         raise InputError(f"{readings}: no usable readings ({'; '.join(report.lines())})")
     refuse_below_ground(table, readings, report.format)
     truth_values = read_field(truth, area=area)[0] if truth is not None else None
+    if truth_values is not None and not np.any(np.isfinite(truth_values)):
+        raise InputError(f"{truth}: the truth field has no finite values to score against")
     if nodes is not None:
         ids, poses = read_nodes(nodes, area)
         table = with_node_poses(table, ids, poses, str(nodes))
@@ -172,7 +175,11 @@ def estimate_from_files(
     obs = observations(table.poses(), table.value, cfg, str(readings))
     lower, upper = extent([obs.footprint], area)
     order = np.argsort(table.t, kind="stable")
-    post = condition_in_chunks(prior_from_config(cfg, lower, upper), obs[order], progress)
+    prior = prior_from_config(cfg, lower, upper)
+    note = prior.floor_note(cfg.sensor.noise_std)  # stated before the work, and in the file
+    if note is not None:
+        print(f"fieldsense estimate: {note}", file=sys.stderr)
+    post = condition_in_chunks(prior, obs[order], progress)
     est = post.predict(area)
     score = rmse(est.mean, truth_values) if truth_values is not None else None
     variables = {"mean": est.mean, "std": est.std}
@@ -189,6 +196,8 @@ def estimate_from_files(
     }
     if score is not None:
         attrs["rmse_degC"] = score
+    if note is not None:
+        attrs["noise_floor"] = note
     write_fields(out, area, variables, attrs=attrs, origin=origin)
     return EstimateResult(est, report, type(post).__name__, score, out)
 
@@ -247,6 +256,8 @@ def run(args: argparse.Namespace) -> int:
     from fieldsense.cli.estimate import estimate_from_files, score_from_files
 
     cfg = load_config(args)
+    if args.start is not None and not np.isfinite(args.start):
+        raise InputError(f"--start: must be a finite time (s), got {args.start}")
     out = Path(args.out)
     if args.out.endswith(("/", os.sep)) or out.is_dir():
         if args.truth is None:

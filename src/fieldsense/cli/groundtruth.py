@@ -26,6 +26,7 @@ from fieldsense.cli.common import (
     EPILOG,
     add_origin_option,
     add_quiet_option,
+    load_config,
     origin_of,
     progress_bar,
 )
@@ -137,14 +138,13 @@ def _options(
 
 
 def _mosaic(args: argparse.Namespace) -> int:
-    from fieldsense import config
     from fieldsense.calibration.groundtruth import MAX_SUPERSAMPLE, mosaic
     from fieldsense.gp.prior import area_from_config
     from fieldsense.io.thermal import read_camera, read_poses
 
     if args.supersample is not None and not 1 <= args.supersample <= MAX_SUPERSAMPLE:
         raise InputError(f"--supersample: must be 1 to {MAX_SUPERSAMPLE}, got {args.supersample}")
-    cfg = config.load(args.config)
+    cfg = load_config(args)
     area = area_from_config(cfg)
     camera = read_camera(args.camera)
     table = read_poses(args.poses)

@@ -31,6 +31,16 @@ from scipy import linalg
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
+from fieldsense.gp.numerics import (
+    JITTER,
+    SPECTRAL_FIX,
+    SPECTRAL_FLOOR,
+    NumericalError,
+    check_weight_variances,
+    effective_noise,
+    floor_note,
+    spectral_reason,
+)
 from fieldsense.gp.posterior import Posterior, Summary
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -226,6 +236,18 @@ def _kernel_error(
     return float(np.max(np.abs(approx - exact)) / model.sill)
 
 
+def _cho_factor(a: Array, what: str) -> tuple[Array, bool]:
+    """``scipy.linalg.cho_factor`` (lower), refusing a matrix rounding left indefinite."""
+    try:
+        c, lower = linalg.cho_factor(a, lower=True)
+    except linalg.LinAlgError:
+        raise NumericalError(
+            f"spectral solver: the {what} is not positive definite in double precision; "
+            f"{SPECTRAL_FIX}"
+        ) from None
+    return np.asarray(c, dtype=np.float64), bool(lower)
+
+
 @dataclass(frozen=True)
 class Gain:
     """One batch's update of the weights' mean, for any values of its readings.
@@ -282,6 +304,22 @@ class SpectralPosterior(Posterior):
             model, basis, mean, estimate_mean, Summary(), np.eye(m), np.zeros(m), np.zeros(m)
         )
 
+    def noise_floor(self) -> float:
+        """``SPECTRAL_FLOOR`` times the measured kernel error times the sill (at least the
+        dense floor): far below it the basis' own error, not the readings, shapes the map."""
+        return max(SPECTRAL_FLOOR * self.basis.kernel_error, JITTER) * self.model.sill
+
+    def floor_note(self, noise_std: float) -> str | None:
+        return floor_note(
+            noise_std,
+            self.model.nugget,
+            self.noise_floor(),
+            spectral_reason(self.basis.kernel_error),
+        )
+
+    def _fix(self) -> str:
+        return SPECTRAL_FIX
+
     def condition(self, readings: Readings) -> SpectralPosterior:
         if len(readings) == 0:
             return self
@@ -302,7 +340,7 @@ class SpectralPosterior(Posterior):
 
     def _condition(self, readings: Readings, gain: bool) -> tuple[SpectralPosterior, Gain | None]:
         H = self.basis.features(readings.footprint)
-        r = readings.noise_var + self.model.nugget
+        r = effective_noise(readings.noise_var, self.model.nugget, self.noise_floor())
         u = self._residuals(readings)
         e1 = 1.0 - H @ (self.sigma @ self.b1)
         eu = None if u is None or not self.summary.has_values else u - H @ (self.sigma @ self.bu)
@@ -313,6 +351,7 @@ class SpectralPosterior(Posterior):
             sigma, summary = self._information(H, r, eu, e1)
         b1 = self.b1 + H.T @ (1.0 / r)
         bu = self.bu + H.T @ (u / r) if eu is not None and u is not None else self.bu
+        check_weight_variances(np.diag(sigma), "spectral solver")
         return replace(self, summary=summary, sigma=sigma, bu=bu, b1=b1), out
 
     def _woodbury(
@@ -323,7 +362,7 @@ class SpectralPosterior(Posterior):
         B = self.sigma @ H.T
         S = H @ B
         S[np.diag_indices_from(S)] += r
-        summary = self.summary.extend(S, eu, e1)
+        summary = self.summary.extend(S, eu, e1, r, SPECTRAL_FIX)
         K = np.asarray(np.linalg.solve(S, B.T).T, dtype=np.float64)
         sigma = self.sigma - K @ B.T
         z1 = np.asarray(np.linalg.solve(S, e1), dtype=np.float64)
@@ -339,11 +378,11 @@ class SpectralPosterior(Posterior):
         """
         eye = np.eye(self.basis.size)
         prior = self.summary.n == 0  # Sigma = I: no factorisation needed
-        old = (eye, True) if prior else linalg.cho_factor(self.sigma, lower=True)
+        old = (eye, True) if prior else _cho_factor(self.sigma, "posterior covariance")
         prec = eye.copy() if prior else linalg.cho_solve(old, eye)
         Hr = H / r[:, None]
         prec = prec + H.T @ Hr
-        new = linalg.cho_factor(0.5 * (prec + prec.T), lower=True)
+        new = _cho_factor(0.5 * (prec + prec.T), "information matrix")
         sigma = linalg.cho_solve(new, eye)
         logdet = (
             float(np.sum(np.log(r)))
