@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from fieldsense.errors import InputError
+from fieldsense.errors import InputError, OutputError
 from fieldsense.geometry.area import Area
 from fieldsense.io.rasters import read_field, write_fields
 
@@ -181,7 +181,7 @@ def test_failure_while_writing_keeps_the_old_file(
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(xr.Dataset, "to_netcdf", half_write)
-    with pytest.raises(InputError, match=r"out\.nc: cannot be written \(No space left on device"):
+    with pytest.raises(OutputError, match=r"out\.nc: cannot be written \(No space left on device"):
         write_fields(path, AREA, {"truth": field(1.0)})
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["out.nc"]

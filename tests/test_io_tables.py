@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fieldsense.errors import InputError
+from fieldsense.errors import InputError, OutputError
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import NADIR, Poses, facing_from_attitude, quaternion_to_matrix
 from fieldsense.io.tables import (
@@ -141,7 +141,7 @@ def test_atomic_path_keeps_the_old_file_on_failure(tmp_path: Path) -> None:
 
 
 def test_unwritable_target_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(InputError, match=r"nodir/plan\.csv: cannot be written"):
+    with pytest.raises(OutputError, match=r"nodir/plan\.csv: cannot be written"):
         write_waypoints(tmp_path / "nodir" / "plan.csv", [0.0], [[1.0, 1.0, 1.8]])
 
 

@@ -6,11 +6,13 @@ Gaussian-process regression into a map with its uncertainty (Evans, Dias, Roelof
 Martinoli, *Environmental Field Estimation with Hybrid-Mobility Sensor Networks*).
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("fieldsense")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0"
-
 __all__ = ["__version__"]
+
+
+def __getattr__(name: str) -> str:
+    """``fieldsense.__version__``, looked up on first use (the package imports nothing)."""
+    if name == "__version__":
+        from fieldsense._version import __version__
+
+        return __version__
+    raise AttributeError(f"module 'fieldsense' has no attribute {name!r}")

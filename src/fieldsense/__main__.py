@@ -1,7 +1,5 @@
 """``python -m fieldsense``: the ``fieldsense`` command."""
 
-import sys
+from fieldsense.cli import run
 
-from fieldsense.cli.main import main
-
-sys.exit(main())
+run()

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike
 from fieldsense._version import __version__
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
+from fieldsense.io.guard import one_line
 from fieldsense.io.tables import PathLike, atomic_path
 
 if TYPE_CHECKING:
@@ -184,8 +185,8 @@ def read_field(
         raise InputError(f"{where}: no such file") from None
     except InputError:
         raise
-    except (OSError, ValueError, RuntimeError, TypeError) as exc:
-        raise InputError(f"{where}: not a readable NetCDF file ({exc})") from None
+    except Exception as exc:  # netCDF4 and HDF5 raise many kinds on a corrupt file
+        raise InputError(f"{where}: not a readable NetCDF file ({one_line(exc)})") from None
     if x[0] > x[-1]:
         x, values = x[::-1], values[:, ::-1]
     if y[0] > y[-1]:

@@ -26,7 +26,7 @@ Rules shared with :mod:`fieldsense.io.readings`
 - Writers write numbers with ``repr`` (shortest text that reads back to the same float) and
   attitude as the shortest rotation taking the body's down axis to the facing (the spin about
   the sensor's own axis is not part of a facing), into a temporary file renamed over the
-  target only when complete.
+  target only when complete (:func:`atomic_path`, the writer of every output).
 """
 
 from __future__ import annotations
@@ -35,16 +35,18 @@ import csv
 import math
 import os
 import secrets
+import stat
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fieldsense._typing import Array
-from fieldsense.errors import InputError
+from fieldsense.errors import InputError, OutputError
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import (
     NADIR,
@@ -53,6 +55,9 @@ from fieldsense.geometry.poses import (
     facing_from_attitude,
     quaternion_to_matrix,
 )
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 PathLike = str | os.PathLike[str]
 
@@ -64,21 +69,87 @@ EULER = ("roll", "pitch", "yaw")
 def atomic_path(path: PathLike) -> Iterator[Path]:
     """A temporary path beside ``path``, renamed over it when the ``with`` body succeeds.
 
-    The body must create the file. On any exception the temporary file is removed and
-    ``path`` is left as it was; an ``OSError`` becomes an :class:`InputError` naming ``path``.
+    The one writer of every output: the body must create the file; it is flushed to disk
+    (``fsync``) and renamed over ``path`` only when complete, so ``path`` holds either its
+    old contents or the new ones, never part of them.
+
+    Raises
+    ------
+    InputError
+        Before the body runs, when ``path`` exists and is not a regular file (a folder, a
+        device such as ``/dev/full``, a FIFO, a socket): a rename would replace it.
+    OutputError
+        When the file cannot be written: any ``OSError`` (full disk, read-only folder, a
+        name too long, a path under a file) or an HDF error of netCDF4. The temporary file
+        is removed and ``path`` is left as it was. Other exceptions of the body pass
+        through, with the same clean-up.
     """
     target = Path(path)
-    tmp = target.with_name(f".{target.name}.{secrets.token_hex(6)}.tmp")
+    refuse_special(target)
+    tmp = target.with_name(_temporary_name(target.name))
     try:
         yield tmp
         with tmp.open("rb+") as fh:
             os.fsync(fh.fileno())
+        refuse_special(target)  # appeared while writing
         os.replace(tmp, target)
     except OSError as exc:
-        raise InputError(f"{path}: cannot be written ({exc.strerror or exc})") from exc
+        raise OutputError(f"{path}: cannot be written ({exc.strerror or exc})") from None
+    except RuntimeError as exc:
+        if "HDF" not in str(exc) and "NetCDF" not in str(exc):
+            raise
+        raise OutputError(f"{path}: cannot be written ({exc}; {_free(target)})") from None
     finally:
         with suppress(OSError):
             tmp.unlink()
+
+
+def refuse_special(path: Path) -> None:
+    """Refuse an existing ``path`` that is not a regular file (after symbolic links)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return  # absent (or unreachable: the write will say why)
+    if not stat.S_ISREG(mode):
+        kind = (
+            "a folder"
+            if stat.S_ISDIR(mode)
+            else "a device"
+            if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "a FIFO"
+            if stat.S_ISFIFO(mode)
+            else "not a regular file"
+        )
+        raise InputError(f"{path}: is {kind}; outputs are written to regular files only")
+
+
+def _temporary_name(name: str) -> str:
+    """``.NAME.RANDOM.tmp``, shortened to fit a 255-byte file name."""
+    token = secrets.token_hex(6)
+    head = name
+    while len(f".{head}.{token}.tmp".encode()) > 255:
+        head = head[: len(head) // 2]
+    return f".{head}.{token}.tmp"
+
+
+def _free(path: Path) -> str:
+    """How much room is left where ``path`` is written, for an HDF error's message."""
+    try:
+        st = os.statvfs(path.parent if str(path.parent) else ".")
+    except OSError:
+        return "free space unknown"
+    free = st.f_bavail * st.f_frsize
+    return "the disk is full" if free < 2**20 else f"{free / 2**20:.0f} MiB free there"
+
+
+def save_figure(figure: Figure, path: PathLike, **savefig: Any) -> None:
+    """Save a Matplotlib figure atomically (:func:`atomic_path`); ``savefig`` keywords pass on.
+
+    Without ``format`` the type follows ``path``'s suffix (PNG when it has none).
+    """
+    fmt = savefig.pop("format", None) or (Path(path).suffix[1:].lower() or "png")
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format=fmt, **savefig)
 
 
 def atomic_write_text(path: PathLike, text: str) -> None:

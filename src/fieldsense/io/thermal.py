@@ -46,6 +46,7 @@ from fieldsense._typing import Array
 from fieldsense.calibration.groundtruth import A320, Camera, CameraPose
 from fieldsense.errors import InputError
 from fieldsense.geometry.poses import euler_to_matrix, quaternion_to_matrix
+from fieldsense.io.guard import check_seq_frames, guarded
 from fieldsense.io.tables import (
     EULER,
     QUATERNION,
@@ -225,13 +226,15 @@ def read_image(path: PathLike, frame: int | None = None) -> Array:
         raise InputError(f"{p}: a frame index ({frame}) is only meaningful for a .seq file")
     if not p.is_file():
         raise InputError(f"{p}: no such image file")
-    if kind == ".seq":
-        values = _seq_frame(p, frame)
-    elif kind in (".fff", ".jpg", ".jpeg"):
-        data = _bytes(p)
-        values = _fff_temperature(_jpeg_fff(p, data) if kind != ".fff" else data, str(p))
-    else:
-        values = _array(p, kind)
+    with guarded(p, f"{kind[1:].upper()} image"):  # any decoder failure: one line, bounded time
+        if kind == ".seq":
+            check_seq_frames(p)
+            values = _seq_frame(p, frame)
+        elif kind in (".fff", ".jpg", ".jpeg"):
+            data = _bytes(p)
+            values = _fff_temperature(_jpeg_fff(p, data) if kind != ".fff" else data, str(p))
+        else:
+            values = _array(p, kind)
     return _checked(str(p), values)
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
+from fieldsense.io.tables import save_figure
 from fieldsense.viz import _extent, _pyplot
 
 COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green"}
@@ -40,7 +41,7 @@ def rmse_figure(
     axes[0, 0].set_ylabel("RMSE of the estimate (°C)")
     axes[0, 0].legend()
     fig.suptitle(f"RMSE over {rmse.shape[2]} runs: mean ± 1 std (static nodes placed before t = 0)")
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -64,7 +65,7 @@ def trajectories_figure(
         ax.legend(loc="lower right", fontsize=7)
         fig.colorbar(im, ax=ax, shrink=0.85, label="posterior std, static nodes only (°C)")
     fig.suptitle(f"Planned paths with {count} static nodes")
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -108,5 +109,5 @@ def final_maps_figure(
             ax.set_ylabel("y (m)")
         fig.colorbar(im, ax=axes[i, -1], shrink=0.85, label="temperature (°C)")
     fig.suptitle("Final estimates of run 0")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

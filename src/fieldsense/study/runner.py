@@ -4,7 +4,8 @@ A study is split into tasks of ``CHUNK`` runs of one cell, whatever the number o
 so the numbers never depend on it. Each finished task is written at once to
 ``DIR/parts/`` (atomically); an interrupted study (Ctrl-C, a killed worker, a full disk)
 keeps them, and running the same command again computes only the missing tasks. The
-parts are keyed by the configuration: a folder holding another study is refused.
+parts are keyed by the configuration: a folder holding another study is refused. Each
+part carries a checksum in its name; a damaged part is set aside and computed again.
 """
 
 from __future__ import annotations
@@ -12,11 +13,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
 import sys
 import time
-from collections.abc import Callable, Generator
+import zipfile
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import closing
+from contextlib import closing, contextmanager, suppress
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -25,11 +28,14 @@ from typing import Any
 import numpy as np
 
 from fieldsense.config import Config
-from fieldsense.errors import InputError
+from fieldsense.errors import InputError, OutputError
 from fieldsense.gp.prior import area_from_config
+from fieldsense.io.tables import atomic_path
 from fieldsense.study.cells import cell_config, config_text, prepare, simulate_chunk
 
 CHUNK = 25
+DIGEST = 16
+"""Hex digits of a part's SHA-256 kept in its file name."""
 _BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -80,16 +86,24 @@ def run_task(text: str, task: Task) -> dict[str, Any]:
 
 
 class Store:
-    """The ``parts`` folder of a study: one ``.npz`` per finished task."""
+    """The ``parts`` folder of a study: one ``.npz`` per finished task, checksummed.
+
+    A part is named ``<task>_<stop>.<digest>.npz``, the digest being the first 16 hex
+    digits of the SHA-256 of its bytes: a part whose bytes do not match its name (a damaged
+    disk, a copy cut short) is not done, is set aside and computed again. Parts of earlier
+    versions, without a digest, are trusted when ``numpy`` reads every array (the zip
+    members' CRC-32 is checked).
+    """
 
     def __init__(self, out: Path, text: str) -> None:
         self.dir = out / "parts"
         self.key = hashlib.sha256(text.encode()).hexdigest()
+        self.damaged: list[Path] = []
         manifest = self.dir / "manifest.json"
         if manifest.exists():
             try:
                 key = json.loads(manifest.read_text())["config_sha256"]
-            except (OSError, ValueError, KeyError):
+            except (OSError, ValueError, KeyError, TypeError):
                 raise InputError(f"{manifest}: unreadable study manifest") from None
             if key != self.key:
                 raise InputError(
@@ -97,34 +111,71 @@ class Store:
                     f"or remove {self.dir}"
                 )
         else:
-            self.dir.mkdir(parents=True, exist_ok=True)
+            try:
+                self.dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                why = exc.strerror or exc
+                raise OutputError(f"{self.dir}: cannot be created ({why})") from None
             _atomic_bytes(manifest, json.dumps({"config_sha256": self.key}).encode())
 
-    def path(self, task: Task) -> Path:
-        return self.dir / f"{task.name}_{task.stop:05d}.npz"
+    def path(self, task: Task, data: bytes) -> Path:
+        """Where the part of ``task`` holding ``data`` is written."""
+        digest = hashlib.sha256(data).hexdigest()[:DIGEST]
+        return self.dir / f"{task.name}_{task.stop:05d}.{digest}.npz"
+
+    def find(self, task: Task) -> Path | None:
+        """The sound part of ``task``, if any; damaged ones are recorded in ``damaged``."""
+        stem = f"{task.name}_{task.stop:05d}"
+        for found in sorted(self.dir.glob(f"{stem}*.npz")):
+            if found not in self.damaged and _sound(found, found.name[len(stem) :]):
+                return found
+            if found not in self.damaged:
+                self.damaged.append(found)
+        return None
 
     def done(self, task: Task) -> bool:
-        return self.path(task).exists()
+        return self.find(task) is not None
+
+    def set_aside(self) -> None:
+        """Rename the damaged parts ``*.damaged`` (kept for inspection, never read again)."""
+        for bad in self.damaged:
+            with suppress(OSError):
+                os.replace(bad, bad.with_name(bad.name + ".damaged"))
 
     def save(self, task: Task, result: dict[str, Any]) -> None:
         import io
 
         buf = io.BytesIO()
         np.savez(buf, **result)
-        _atomic_bytes(self.path(task), buf.getvalue())
+        data = buf.getvalue()
+        _atomic_bytes(self.path(task, data), data)
 
     def load(self, task: Task) -> dict[str, Any]:
-        with np.load(self.path(task)) as data:
+        found = self.find(task)
+        if found is None:
+            raise StudyInterruptedError(f"the part of task {task.name} is missing or damaged")
+        with np.load(found) as data:
             return {k: data[k] for k in data.files}
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+def _sound(path: Path, tail: str) -> bool:
+    """Whether a part's bytes match the digest in its name (``tail``: ``.<digest>.npz``),
+    or, for a part without one (``.npz``), whether every array reads back."""
     try:
+        if tail == ".npz":
+            with np.load(path) as data:
+                for k in data.files:
+                    data[k]
+            return True
+        digest = tail.removeprefix(".").removesuffix(".npz")
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:DIGEST] == digest
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return False
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def run_tasks(
@@ -140,6 +191,14 @@ def run_tasks(
     client = _connect(scheduler) if scheduler else None
     store = Store(out, text)
     todo = [t for t in tasks_of(cfg, runs) if not store.done(t)]
+    if store.damaged:
+        store.set_aside()
+        print(
+            f"{len(store.damaged)} damaged part{'s' * (len(store.damaged) > 1)} in "
+            f"{store.dir} (checksum mismatch or unreadable) set aside as *.damaged; "
+            "computing them again",
+            file=sys.stderr,
+        )
     total = len(cfg.study.static_counts) * len(cfg.study.planners) * runs
     done_runs = total - sum(t.stop - t.start for t in todo)
     if progress:
@@ -159,6 +218,8 @@ def run_tasks(
         why = str(exc)
     except OSError as exc:
         why = f"cannot write the results ({exc.strerror or exc})"
+    except OutputError as exc:
+        why = f"cannot write the results ({exc})"
     if why:
         raise StudyInterruptedError(
             f"{why}: {done_runs} of {total} runs kept in {out}; run the same "
@@ -178,14 +239,17 @@ def _local(
     n = max(1, workers or os.cpu_count() or 1)
     saved = {k: os.environ.get(k) for k in _BLAS_ENV}
     os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))
-    pool = ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn"))
+    pool = ProcessPoolExecutor(
+        max_workers=n, mp_context=get_context("spawn"), initializer=_ignore_interrupts
+    )
     try:
         pending: dict[Future[dict[str, Any]], Task] = {}
         queue = list(reversed(todo))
         while queue or pending:
             while queue and len(pending) < 2 * n:
                 task = queue.pop()
-                pending[pool.submit(run_task, text, task)] = task
+                with _interrupts_held():  # a worker may start here: it must not see Ctrl-C
+                    pending[pool.submit(run_task, text, task)] = task
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 task = pending.pop(fut)
@@ -193,6 +257,13 @@ def _local(
                     yield task, fut.result()
                 except BrokenProcessPool:
                     raise StudyInterruptedError("a worker process died") from None
+    except BaseException:
+        # Ctrl-C or a failure here: the workers' unfinished tasks are not wanted; stop them
+        # rather than wait (the pool has no public way, hence its process table)
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            with suppress(OSError, ValueError):
+                proc.terminate()
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
         for k, v in saved.items():
@@ -200,6 +271,28 @@ def _local(
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextmanager
+def _interrupts_held() -> Iterator[None]:
+    """Hold SIGINT back from this thread (and from processes started meanwhile, which
+    inherit the mask); one that arrived meanwhile is delivered on leaving."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _ignore_interrupts() -> None:
+    """Worker start-up: Ctrl-C is the parent's to handle (it stops the workers); a worker
+    started with SIGINT held back ignores it, then lets it through."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def _connect(address: str) -> Any:

@@ -36,6 +36,7 @@ import numpy as np
 
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
+from fieldsense.io.guard import check_ulog_definitions, guarded
 from fieldsense.io.logs.align import LogReport, LogStreams, assemble, refuse_empty
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.readings import ReadingsTable
@@ -60,6 +61,12 @@ SUFFIXES = {
     ".log": "dataflash",
 }
 BAG_SUFFIX = {b"#ROSBAG V2.0": ".bag", b"SQLite format 3\x00": ".db3", b"\x89MCAP": ".mcap"}
+FORMAT_NAMES = {
+    "rosbag1": "ROS 1 bag",
+    "rosbag2": "ROS 2 bag",
+    "ulog": "ULog file",
+    "dataflash": "DataFlash log",
+}
 CSV_OPTIONS = ("min_c", "max_c")
 """The only options that apply to a readings CSV file."""
 
@@ -123,14 +130,19 @@ def read_log(
     ------
     InputError
         With one line naming the file and the problem: unreadable, truncated or corrupt
-        logs, unknown or ambiguous topics, missing fields, or no reading left.
+        logs, unknown or ambiguous topics, missing fields, or no reading left. Whatever a
+        reader library raises, and a reader that does not finish in time, is reported the
+        same way (:func:`fieldsense.io.guard.guarded`).
     """
     options = LogOptions() if options is None else options
     where = Path(path)
     kind = log_format(where)
     if kind == "csv":
         return _read_csv(where, options, area)
-    return assemble(_streams(where, kind, options), options, str(path), area)
+    with guarded(where, FORMAT_NAMES[kind]):  # any library failure: one line, bounded time
+        if kind == "ulog":
+            check_ulog_definitions(where)
+        return assemble(_streams(where, kind, options), options, str(path), area)
 
 
 def _streams(path: Path, kind: str, options: LogOptions) -> LogStreams:

@@ -42,6 +42,7 @@ from fieldsense._typing import Array
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import facing_from_attitude
+from fieldsense.io.guard import unit_quaternions
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.readings import ReadingsTable
 
@@ -228,12 +229,13 @@ def slerp(ts: Array, quaternions: Array, t: Array) -> Array:
 def clean(stream: Stream, unit: bool) -> tuple[Ticks, Array, int]:
     """Valid samples of ``stream`` sorted by time, first of each time kept; and the rejected count.
 
-    ``unit``: the values are quaternions, and a zero one is invalid.
+    ``unit``: the values are quaternions; a zero or non-finite one is invalid, and the
+    valid ones are returned unit (:func:`fieldsense.io.guard.unit_quaternions`).
     """
     values = stream.values.reshape(stream.ticks.size, -1)
     good = np.all(np.isfinite(values), axis=1)
-    if unit:
-        good &= np.linalg.norm(np.where(good[:, None], values, 0.0), axis=1) > 0
+    if unit:  # finite, non-zero norm without overflow; kept rows made unit
+        good, values = unit_quaternions(values)
     ticks, values = stream.ticks[good], values[good]
     order = np.argsort(ticks, kind="stable")
     ticks, values = ticks[order], values[order]
