@@ -5,6 +5,8 @@ imports the parser only once running, so a Ctrl-C at any moment of the start-up 
 status 130 and one line, as a Ctrl-C later does (:func:`fieldsense.cli.main.main`).
 """
 
+import contextlib
+import os
 import signal
 import sys
 
@@ -20,4 +22,12 @@ def run() -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("fieldsense: interrupted", file=sys.stderr)
         code = 130
+    if code == 130:
+        # Python ends a process whose Ctrl-C reached some C-level code (here: an extension
+        # module interrupted while importing) by SIGINT whatever was caught; say 130 plainly.
+        # Everything that cleans up has run: the with-blocks and finally clauses of the run.
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError):
+                stream.flush()
+        os._exit(130)
     sys.exit(code)

@@ -136,11 +136,15 @@ class Store:
     def done(self, task: Task) -> bool:
         return self.find(task) is not None
 
-    def set_aside(self) -> None:
-        """Rename the damaged parts ``*.damaged`` (kept for inspection, never read again)."""
+    def set_aside(self) -> int:
+        """Rename the damaged parts ``*.damaged`` (kept for inspection, never read again);
+        how many there were."""
+        n = len(self.damaged)
         for bad in self.damaged:
             with suppress(OSError):
                 os.replace(bad, bad.with_name(bad.name + ".damaged"))
+        self.damaged.clear()  # a part computed again may take the same name
+        return n
 
     def save(self, task: Task, result: dict[str, Any]) -> None:
         import io
@@ -191,10 +195,10 @@ def run_tasks(
     client = _connect(scheduler) if scheduler else None
     store = Store(out, text)
     todo = [t for t in tasks_of(cfg, runs) if not store.done(t)]
-    if store.damaged:
-        store.set_aside()
+    damaged = store.set_aside()
+    if damaged:
         print(
-            f"{len(store.damaged)} damaged part{'s' * (len(store.damaged) > 1)} in "
+            f"{damaged} damaged part{'s' * (damaged > 1)} in "
             f"{store.dir} (checksum mismatch or unreadable) set aside as *.damaged; "
             "computing them again",
             file=sys.stderr,
