@@ -1,0 +1,44 @@
+"""Fuzzing the flight-log readers (issue 8, item 4): mutated bags, ULog and DataFlash logs.
+
+Each case is a valid log from the tests' builders, mutated (``tests/fuzzing.py``), read by
+:func:`fieldsense.io.logs.read_log`: it must be read or refused with one ``InputError`` line,
+within ``fuzzing.SLOW_S`` seconds. Seeded: the same cases on every run. The longer campaign
+is ``benchmarks/fuzz/campaign.py`` (``docs/fuzzing.md``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import fuzzing
+
+CASES = {  # per reader; about 25 s in all on a quiet machine (the bag readers cost the most)
+    "rosbag1": 120,
+    "rosbag2-sqlite": 100,
+    "rosbag2-mcap": 100,
+    "ulog": 300,
+    "dataflash-bin": 100,
+    "dataflash-text": 100,
+    "log-csv": 300,
+}
+
+
+@pytest.fixture(scope="module")
+def seeds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
+    return fuzzing.seeds(str(tmp_path_factory.mktemp("seeds")))
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_mutated_logs_are_read_or_refused_in_one_line(
+    name: str, seeds: dict[str, bytes], tmp_path: Path
+) -> None:
+    target = fuzzing.TARGETS[name]
+    assert fuzzing.check(target, seeds[name], tmp_path / f"seed{target.suffix}")[0] == "accepted"
+    tally = fuzzing.run(target, seeds[name], list(seeds.values()), CASES[name], 8, tmp_path)
+    assert tally.findings == [], f"{len(tally.findings)} findings: {tally.findings[:5]}"
+    assert tally.cases == CASES[name]
+    assert tally.refused > 0  # the mutations do break files (a harness that cannot fail is none)
