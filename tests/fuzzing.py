@@ -187,6 +187,7 @@ def seeds(folder: str) -> dict[str, bytes]:
     from fieldsense.config import render
 
     root = Path(folder)
+    root.mkdir(parents=True, exist_ok=True)
     out: dict[str, bytes] = {}
     bag = logs.write_ros(
         root / "f.bag", 1, "geometry_msgs/msg/PoseStamped", "sensor_msgs/msg/Temperature"
