@@ -360,8 +360,8 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_ctrl_c_while_workers_start_exit_130_one_line(tmp_path: Path) -> None:
-    """SIGINT to the whole process group (as a terminal sends it) the moment the first
-    worker process exists, while it is still starting."""
+    """SIGINT to the whole process group (as a terminal sends it) half a second after the
+    first worker process exists, while the workers are still starting."""
     cfg = tmp_path / "study.toml"
     cfg.write_text(STUDY)
     cmd = [sys.executable, "-m", "fieldsense", "simulate", str(cfg), "--out", str(tmp_path / "o")]
@@ -376,6 +376,7 @@ def test_ctrl_c_while_workers_start_exit_130_one_line(tmp_path: Path) -> None:
     deadline = time.monotonic() + 120
     while not _children(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    time.sleep(0.5)  # the workers are importing (without the fix: a traceback from each)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
