@@ -44,8 +44,9 @@ DETAIL_CHARS = 160
 """At most this many characters of a library's own message are kept."""
 
 
-class _ExpiredError(Exception):
-    """Raised by the watchdog's signal handler inside the guarded reader."""
+class _ExpiredError(BaseException):
+    """Raised by the watchdog's signal handler inside the guarded reader (not an
+    ``Exception``, so a library's ``except Exception`` cannot swallow it)."""
 
 
 def time_limit(path: PathLike) -> float:
