@@ -324,10 +324,21 @@ def test_damaged_parts_are_recomputed_and_a_failed_figure_keeps_the_old_one(
 # --- Ctrl-C at start-up and while workers start ------------------------------------------------
 
 
-@pytest.mark.parametrize("delay_s", [0.15, 0.5, 1.2])
-def test_ctrl_c_during_start_up_exit_130_one_line(tmp_path: Path, delay_s: float) -> None:
-    """SIGINT while the interpreter imports the command (``config`` takes seconds to start
-    on a loaded machine; at these delays it is still importing)."""
+def _mapped(pid: int, needle: str) -> bool:
+    try:
+        return needle in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
+@pytest.mark.parametrize(("needle", "after_s"), [("_multiarray_umath", 0.0), ("scipy", 0.3)])
+def test_ctrl_c_during_start_up_exit_130_one_line(
+    tmp_path: Path, needle: str, after_s: float
+) -> None:
+    """SIGINT while the command imports its libraries: once numpy's core extension, or
+    scipy, is loaded into the process (seen in /proc/PID/maps), the command's own code is
+    running (the interpreter's start before it is Python's own, and not covered)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "fieldsense", "config", "--out", str(tmp_path / "c.toml")],
         env=ENV,
@@ -335,11 +346,14 @@ def test_ctrl_c_during_start_up_exit_130_one_line(tmp_path: Path, delay_s: float
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(delay_s)
+    deadline = time.monotonic() + 60
+    while not _mapped(proc.pid, needle) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    time.sleep(after_s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     if proc.returncode == 0:
-        pytest.skip(f"the command finished within {delay_s} s; nothing to interrupt")
+        pytest.skip("the command finished before the signal; nothing to interrupt")
     assert proc.returncode == 130, err
     assert _one_line(err).endswith("interrupted")
     assert not list(tmp_path.iterdir())

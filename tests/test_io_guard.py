@@ -34,6 +34,13 @@ def test_any_library_exception_becomes_one_line_naming_the_file(tmp_path: Path) 
         raise KeyboardInterrupt  # not an Exception: the command line's to handle
 
 
+def test_a_name_with_a_newline_read_from_the_file_stays_on_one_line(tmp_path: Path) -> None:
+    """Found by the fuzzing campaign: a DataFlash message name holding a newline."""
+    with pytest.raises(InputError) as err, guarded(tmp_path / "f.log", "log", seconds=0):
+        raise InputError("f.log: no message 'XKF1' in the log; messages: ns\nF")
+    assert str(err.value) == "f.log: no message 'XKF1' in the log; messages: ns\\nF"
+
+
 def test_a_message_of_many_lines_is_cut_to_its_first(tmp_path: Path) -> None:
     with pytest.raises(InputError) as err, guarded(tmp_path / "f", "bag", seconds=0):
         raise ValueError("first line\n  second\n" + "x" * 500)

@@ -23,6 +23,7 @@ import tempfile
 import time
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,11 +38,19 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=2026, help="seed of the mutations")
     p.add_argument("--targets", nargs="*", default=list(fuzzing.TARGETS), help="readers")
     p.add_argument("--json", type=Path, help="write the tallies here")
+    p.add_argument("--table", type=Path, help="only print the markdown table of a --json file")
     args = p.parse_args()
+    if args.table:
+        print(table(json.loads(args.table.read_text())))
+        return
     scratch = Path(tempfile.mkdtemp(prefix="fieldsense-fuzz-"))
     seeds = fuzzing.seeds(str(scratch / "seeds"))
     donors = list(seeds.values())
-    results = {"python": sys.version.split()[0], "machine": platform.platform(), "targets": {}}
+    results: dict[str, Any] = {
+        "python": sys.version.split()[0],
+        "machine": platform.platform(),
+        "targets": {},
+    }
     for name in args.targets:
         target = fuzzing.TARGETS[name]
         rng = np.random.default_rng([args.seed, list(fuzzing.TARGETS).index(name)])
@@ -81,6 +90,21 @@ def main() -> None:
         )
         if args.json:
             args.json.write_text(json.dumps(results, indent=1))
+
+
+def table(results: dict[str, Any]) -> str:
+    """The markdown table of a campaign's tallies (``--json`` output)."""
+    rows = [
+        "| reader | cases | read | refused | findings | kinds of finding | slowest case (s) |",
+        "|---|---:|---:|---:|---:|---|---:|",
+    ]
+    for name, t in results["targets"].items():
+        kinds = "; ".join(f"{k} x{n}" for k, n in t["kinds"].items()) or "none"
+        rows.append(
+            f"| {name} | {t['cases']:,} | {t['accepted']:,} | {t['refused']:,} | "
+            f"{t['findings']:,} | {kinds} | {t['slowest_case_s']:.2f} |"
+        )
+    return "\n".join(rows)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ meet on a corrupt file (``AssertionError``, ``MemoryError``, ``OverflowError``,
 
 - any ``Exception`` other than :class:`~fieldsense.errors.InputError` becomes an
   ``InputError`` of one line: ``"<file>: not a readable <what> (<Type>: <first line>)"``;
+  an ``InputError`` passes, its control characters (a newline in a name read from the
+  file) written as escapes;
 - the reader runs under a watchdog (``SIGALRM``, main thread only) that stops it after
   :func:`time_limit` seconds (:data:`BASE_S` plus :data:`PER_MIB_S` per MiB of the file) with
   an ``InputError`` saying so. The watchdog interrupts Python code only: a loop inside a C
@@ -67,6 +69,11 @@ def one_line(exc: BaseException) -> str:
     return text if len(text) <= DETAIL_CHARS else text[: DETAIL_CHARS - 3] + "..."
 
 
+def printable(text: str) -> str:
+    """``text`` with control characters (newlines included) written as escapes: one line."""
+    return "".join(repr(c)[1:-1] if ord(c) < 32 else c for c in text)
+
+
 @contextmanager
 def guarded(path: PathLike, what: str, *, seconds: float | None = None) -> Iterator[None]:
     """Run the ``with`` body (a third-party reader of ``path``) under the guard.
@@ -91,8 +98,11 @@ def guarded(path: PathLike, what: str, *, seconds: float | None = None) -> Itera
     try:
         with _watchdog(limit):
             yield
-    except InputError:
-        raise
+    except InputError as exc:
+        text = str(exc)
+        if not any(ord(c) < 32 for c in text):
+            raise
+        raise InputError(printable(text)) from None  # a name read from the file, say
     except _ExpiredError:
         raise InputError(
             f"{path}: reading this {what} did not finish within {limit:.0f} s "
