@@ -21,6 +21,7 @@ from fieldsense._typing import Array
 from fieldsense._version import __version__
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
+from fieldsense.io.guard import guarded
 from fieldsense.io.tables import PathLike, atomic_path
 
 
@@ -98,7 +99,7 @@ def read_geotiff(path: PathLike) -> tuple[dict[str, Array], Array, Array]:
     if not Path(path).is_file():
         raise InputError(f"{where}: no such file")
     try:
-        with rasterio.open(path) as src:
+        with guarded(where, "GeoTIFF"), rasterio.open(path) as src:
             t = src.transform
             if t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0:
                 raise InputError(f"{where}: the raster is rotated or not north-up ({tuple(t)[:6]})")
