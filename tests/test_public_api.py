@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_every_public_name_resolves_and_is_documented() -> None:
     # __all__ is exactly the lazily loaded table plus the version.
-    assert sorted(fieldsense.__all__) == sorted(["__version__", *fieldsense._WHERE])
+    assert sorted(fieldsense.__all__) == sorted(fieldsense._WHERE)
     for name in fieldsense.__all__:
         value = getattr(fieldsense, name)
         if name != "__version__":

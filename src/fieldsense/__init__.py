@@ -21,9 +21,8 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from fieldsense._version import __version__
-
 if TYPE_CHECKING:
+    from fieldsense._version import __version__
     from fieldsense.config import Config
     from fieldsense.config import load as load_config
     from fieldsense.errors import InputError
@@ -41,6 +40,7 @@ if TYPE_CHECKING:
     from fieldsense.sensing.sensors import InfraredSensor, PointSensor
 
 _WHERE: dict[str, tuple[str, str]] = {
+    "__version__": ("fieldsense._version", "__version__"),
     "Config": ("fieldsense.config", "Config"),
     "load_config": ("fieldsense.config", "load"),
     "InputError": ("fieldsense.errors", "InputError"),

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fieldsense.geometry.area import Area
-from fieldsense.io.tables import atomic_path
+from fieldsense.io.tables import save_figure
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -30,8 +30,7 @@ def figure(
 
 def save(fig: Figure, path: str | Path, dpi: int = 110) -> None:
     """Write ``fig`` as a PNG at ``path``, atomically."""
-    with atomic_path(Path(path)) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
+    save_figure(fig, path, format="png", dpi=dpi)
 
 
 def area_extent(area: Area) -> list[float]:

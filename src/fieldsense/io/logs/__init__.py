@@ -36,6 +36,7 @@ import numpy as np
 
 from fieldsense.errors import InputError
 from fieldsense.geometry.area import Area
+from fieldsense.io.guard import check_ulog_definitions, guarded
 from fieldsense.io.logs.align import LogReport, LogStreams, assemble, refuse_empty
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.readings import ReadingsTable
@@ -60,6 +61,12 @@ SUFFIXES = {
     ".log": "dataflash",
 }
 BAG_SUFFIX = {b"#ROSBAG V2.0": ".bag", b"SQLite format 3\x00": ".db3", b"\x89MCAP": ".mcap"}
+FORMAT_NAMES = {
+    "rosbag1": "ROS 1 bag",
+    "rosbag2": "ROS 2 bag",
+    "ulog": "ULog file",
+    "dataflash": "DataFlash log",
+}
 CSV_OPTIONS = ("min_c", "max_c", "strict")
 """The only options that apply to a readings CSV file (its reader is always strict)."""
 
@@ -130,7 +137,9 @@ def read_log(
     ------
     InputError
         With one line naming the file and the problem: unreadable, truncated or corrupt
-        logs, unknown or ambiguous topics, missing fields, or no reading left.
+        logs, unknown or ambiguous topics, missing fields, or no reading left. Whatever a
+        reader library raises, and a reader that does not finish in time, is reported the
+        same way (:func:`fieldsense.io.guard.guarded`).
     """
     options = LogOptions() if options is None else options
     where = Path(path)
@@ -142,11 +151,14 @@ def read_log(
                 "(bag, ULog, DataFlash) for the poses"
             )
         return _read_csv(where, options, area)
-    if values is None:
-        return assemble(_streams(where, kind, options), options, str(path), area)
-    from fieldsense.io.logs.values import read_values
+    with guarded(where, FORMAT_NAMES[kind]):  # any library failure: one line, bounded time
+        if kind == "ulog":
+            check_ulog_definitions(where)
+        if values is None:
+            return assemble(_streams(where, kind, options), options, str(path), area)
+        from fieldsense.io.logs.values import read_values
 
-    streams = _streams(where, kind, options, temperature=False)
+        streams = _streams(where, kind, options, temperature=False)
     readings, missing = read_values(Path(values), streams.ticks_per_s)
     joined = replace(streams, temperature=readings, missing=missing)
     return assemble(joined, options, str(path), area)
