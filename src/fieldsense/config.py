@@ -184,6 +184,133 @@ class StudyConfig:
     seed: int = _key(0, "", "master seed of the study", "int", ">= 0", lambda v: v >= 0)
 
 
+def _fraction(v: float) -> bool:
+    return 0 <= v < 1
+
+
+@dataclass(frozen=True)
+class TestbedConfig:
+    """The software testbed (docs/testbed.md): heater fields, the quadrotor and its errors."""
+
+    __test__ = False  # not a test class, whatever its name
+
+    heaters: int = _key(4, "", "electric heaters per floor", "int", ">= 0", lambda v: v >= 0)
+    ambient_c: float = _key(25.0, "degC", "floor temperature far from every heater", "number")
+    hottest_c: float = _key(65.0, "degC", "temperature of a floor's hottest cell", "number")
+    tilt_deg: float = _key(
+        10.0,
+        "deg",
+        "heater axis below the horizontal (90: straight down)",
+        "number",
+        "in (0, 90]",
+        lambda v: 0 < v <= 90,
+    )
+    emitter_height: float = _key(
+        0.35, "m", "height of the heater's emitter above the floor", "number", "> 0", _positive
+    )
+    beam_exponent: float = _key(
+        6.0,
+        "",
+        "radiant intensity ~ cos^n of the angle off the axis",
+        "number",
+        ">= 0",
+        _nonnegative,
+    )
+    spread: float = _key(
+        0.08,
+        "m",
+        "std of the lateral spreading of heat in the floor",
+        "number",
+        ">= 0",
+        _nonnegative,
+    )
+    calibration_fields: int = _key(
+        10,
+        "",
+        "heater fields the variogram is fitted on (Fig. 7)",
+        "int",
+        ">= 1",
+        lambda v: v >= 1,
+    )
+    runs: int = _key(
+        5,
+        "",
+        "runs per planner and static count of the testbed study",
+        "int",
+        ">= 1",
+        lambda v: v >= 1,
+    )
+    ablation: bool = _key(True, "", "also fly with each non-ideality alone", "bool")
+    max_speed: float = _key(0.5, "m/s", "the quadrotor's speed limit", "number", "> 0", _positive)
+    max_accel: float = _key(
+        1.0, "m/s^2", "the quadrotor's horizontal acceleration limit", "number", "> 0", _positive
+    )
+    bandwidth: float = _key(
+        2.0,
+        "rad/s",
+        "position controller's natural frequency (critically damped)",
+        "number",
+        "> 0",
+        _positive,
+    )
+    dynamics: bool = _key(
+        True, "", "controller, limits and tilt (false: on the plan, level)", "bool"
+    )
+    disturbance: float = _key(
+        0.05,
+        "m/s^2",
+        "std of random accelerations (air currents)",
+        "number",
+        ">= 0",
+        _nonnegative,
+    )
+    vibration: bool = _key(True, "", "attitude vibration of the sensor", "bool")
+    vibration_deg: float = _key(
+        1.0, "deg", "std of the vibration's tilt about each axis", "number", ">= 0", _nonnegative
+    )
+    self_heating: bool = _key(True, "", "drift of the sensor as it warms up", "bool")
+    self_heating_c: float = _key(1.5, "degC", "bias the drift settles at", "number")
+    self_heating_tau_s: float = _key(
+        60.0, "s", "time constant of the drift", "number", "> 0", _positive
+    )
+    downwash: bool = _key(True, "", "rotor downwash cooling the floor below the drone", "bool")
+    downwash_cooling: float = _key(
+        0.15,
+        "",
+        "fraction of the floor's excess over ambient removed below the drone",
+        "number",
+        "in [0, 1)",
+        _fraction,
+    )
+    downwash_radius: float = _key(
+        0.3, "m", "std of the downwash's Gaussian footprint", "number", "> 0", _positive
+    )
+    pose_noise: bool = _key(True, "", "motion-capture noise in the logged pose", "bool")
+    pose_noise_m: float = _key(
+        0.002,
+        "m",
+        "std of the logged position's error per axis",
+        "number",
+        ">= 0",
+        _nonnegative,
+    )
+    pose_noise_deg: float = _key(
+        0.2,
+        "deg",
+        "std of the logged attitude's error about each axis",
+        "number",
+        ">= 0",
+        _nonnegative,
+    )
+
+    def __post_init__(self) -> None:
+        if not self.hottest_c > self.ambient_c:
+            raise ConfigError(
+                f"config [testbed].hottest_c: must be above ambient_c = {self.ambient_c} degC, "
+                f"got {self.hottest_c!r}"
+            )
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole configuration; each attribute is one TOML table."""
@@ -196,6 +323,7 @@ class Config:
     static: StaticConfig = dc.field(default_factory=StaticConfig)
     solver: SolverConfig = dc.field(default_factory=SolverConfig)
     study: StudyConfig = dc.field(default_factory=StudyConfig)
+    testbed: TestbedConfig = dc.field(default_factory=TestbedConfig)
 
     def __post_init__(self) -> None:
         _check_geometry(self)
