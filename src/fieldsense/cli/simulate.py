@@ -6,10 +6,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fieldsense.cli.common import EPILOG, add_config_argument
 from fieldsense.errors import InputError
+
+if TYPE_CHECKING:
+    from fieldsense.config import Config
 
 HELP = "run a Monte-Carlo study: static counts x planners x runs, RMSE over time (Fig. 8)"
 
@@ -25,7 +28,19 @@ def add_parser(sub: Any) -> None:
     )
     add_config_argument(c)
     c.add_argument("--out", type=Path, required=True, help="output folder")
-    c.add_argument("--runs", type=int, help="runs per cell (default: [study].runs)")
+    c.add_argument(
+        "--world",
+        choices=["gaussian", "testbed"],
+        default="gaussian",
+        help="gaussian: random fields of [field] (Fig. 8); testbed: the real-robot study in "
+        "software on heater floors with realistic flights (Figs. 7, 9-12; [testbed], "
+        "docs/testbed.md; one process, not resumable)",
+    )
+    c.add_argument(
+        "--runs",
+        type=int,
+        help="runs per cell (default: [study].runs, or [testbed].runs with --world testbed)",
+    )
     where = c.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     where.add_argument(
@@ -49,9 +64,11 @@ def run(args: argparse.Namespace) -> int:
     from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
 
     cfg = config.load(args.config)
+    if args.runs is not None and args.runs < 1:
+        raise InputError(f"--runs: must be an integer >= 1, got {args.runs}")
+    if args.world == "testbed":
+        return _testbed(args, cfg)
     if args.runs is not None:
-        if args.runs < 1:
-            raise InputError(f"--runs: must be an integer >= 1, got {args.runs}")
         cfg = cfg.with_values(study={"runs": args.runs})
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: must be an integer >= 1, got {args.workers}")
@@ -87,4 +104,36 @@ def run(args: argparse.Namespace) -> int:
     for v in verdicts:
         where = f" ({v['static']} static)" if v["static"] != "" else ""
         print(f"claim {v['claim']}{where}: {v['statement']}: {v['confirmed']} — {v['numbers']}")
+    return 0
+
+
+def _testbed(args: argparse.Namespace, cfg: Config) -> int:
+    """``--world testbed``: calibrate, plan, fly and report (fieldsense.study.testbed)."""
+    from fieldsense.study.runner import print_progress
+    from fieldsense.study.testbed import run_study, variants_of
+    from fieldsense.study.testbed_report import lines, write_outputs
+
+    if args.workers is not None or args.scheduler is not None:
+        raise InputError("--workers/--scheduler: the testbed study runs in one process")
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    runs = args.runs if args.runs is not None else cfg.testbed.runs
+    cells = len(cfg.study.static_counts) * len(cfg.study.planners)
+    variants = variants_of(cfg)
+    print(
+        f"testbed study: variogram of {cfg.testbed.calibration_fields} heater floors, then "
+        f"{cells} cells x {runs} runs x {len(variants)} flights ({', '.join(variants)}) and "
+        f"the Gaussian-field study of the fitted model",
+        file=sys.stderr,
+    )
+    tic = time.perf_counter()
+    res = run_study(cfg, runs, progress=None if args.quiet else print_progress())
+    figures = write_outputs(out, cfg, res)
+    print(
+        f"{cells * runs * len(variants)} flights in {time.perf_counter() - tic:.0f} s; wrote "
+        f"{out / 'summary.csv'}, gaps.csv, results.nc, logs/ and {len(figures)} figures"
+    )
+    for line in lines(res):
+        print(line)
     return 0

@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import signal
 
 from fieldsense._typing import Array
@@ -96,7 +97,7 @@ class Trajectory:
     velocity: Array
     acceleration: Array
     facing: Array
-    readings: Array
+    readings: NDArray[np.intp]
 
 
 def reference(plan: Plan, t: Array) -> tuple[Array, Array]:
@@ -115,7 +116,12 @@ def ideal_trajectory(plan: Plan, rate: float) -> Trajectory:
     t = plan.sample_times(rate)
     pos, vel = reference(plan, t)
     return Trajectory(
-        t, pos, vel, np.zeros_like(pos), np.tile(NADIR, (len(t), 1)), np.arange(len(t))
+        t,
+        pos,
+        vel,
+        np.zeros_like(pos),
+        np.tile(NADIR, (len(t), 1)),
+        np.arange(len(t), dtype=np.intp),
     )
 
 
@@ -125,7 +131,7 @@ def fly(plan: Plan, vehicle: Vehicle, rate: float, rng: np.random.Generator) -> 
     n_sub = int(vehicle.substeps)
     m = len(reading_t) * n_sub
     dt = 1.0 / (rate * n_sub)
-    t = np.arange(1, m + 1) * dt
+    t = np.arange(1, m + 1, dtype=np.float64) * dt
     ref_p, ref_v = reference(plan, t)
     w = _disturbance(rng, m, dt, vehicle.disturbance)
     out = np.empty((m, 6))  # x, y, vx, vy, ax, ay after each step
@@ -163,7 +169,7 @@ def fly(plan: Plan, vehicle: Vehicle, rate: float, rng: np.random.Generator) -> 
         np.column_stack([vel, zeros]),
         np.column_stack([acc, zeros]),
         facing,
-        np.arange(n_sub - 1, m, n_sub),
+        np.arange(n_sub - 1, m, n_sub, dtype=np.intp),
     )
 
 

@@ -97,7 +97,7 @@ class HeaterModel:
         irradiance, spread laterally (computed on a grid padded by the kernel's reach)."""
         res = area.resolution
         sigma = self.spread / res
-        pad = int(math.ceil(SPREAD_TRUNCATE * sigma)) if sigma > 0 else 0
+        pad = math.ceil(SPREAD_TRUNCATE * sigma) if sigma > 0 else 0
         x = area.x[0] + res * np.arange(-pad, area.shape[1] + pad)
         y = area.y[0] + res * np.arange(-pad, area.shape[0] + pad)
         gx, gy = np.meshgrid(x, y)
