@@ -28,6 +28,7 @@ MODULES = (
     "fieldsense.cli.groundtruth",
     "fieldsense.cli.variogram",
     "fieldsense.cli.psf",
+    "fieldsense.cli.testbed",
 )
 
 

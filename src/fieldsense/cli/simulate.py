@@ -34,7 +34,7 @@ def add_parser(sub: Any) -> None:
         default="gaussian",
         help="gaussian: random fields of [field] (Fig. 8); testbed: the real-robot study in "
         "software on heater floors with realistic flights (Figs. 7, 9-12; [testbed], "
-        "docs/testbed.md; one process, not resumable)",
+        "docs/testbed.md; local workers only, not resumable)",
     )
     c.add_argument(
         "--runs",
@@ -113,8 +113,8 @@ def _testbed(args: argparse.Namespace, cfg: Config) -> int:
     from fieldsense.study.testbed import run_study, variants_of
     from fieldsense.study.testbed_report import lines, write_outputs
 
-    if args.workers is not None or args.scheduler is not None:
-        raise InputError("--workers/--scheduler: the testbed study runs in one process")
+    if args.scheduler is not None:
+        raise InputError("--scheduler: the testbed study runs on local processes (--workers)")
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
@@ -128,7 +128,9 @@ def _testbed(args: argparse.Namespace, cfg: Config) -> int:
         file=sys.stderr,
     )
     tic = time.perf_counter()
-    res = run_study(cfg, runs, progress=None if args.quiet else print_progress())
+    res = run_study(
+        cfg, runs, progress=None if args.quiet else print_progress(), workers=args.workers
+    )
     figures = write_outputs(out, cfg, res)
     print(
         f"{cells * runs * len(variants)} flights in {time.perf_counter() - tic:.0f} s; wrote "

@@ -27,10 +27,14 @@ runs use :data:`fieldsense.study.cells.STUDY_SEEDS` on the fitted configuration.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from functools import lru_cache
+from multiprocessing import get_context
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +49,7 @@ from fieldsense.sensing.readings import Readings, field_values
 from fieldsense.study.cells import (
     PLANNER_INDEX,
     Cell,
+    cell_config,
     config_text,
     prepare,
     simulate_chunk,
@@ -59,6 +64,7 @@ TESTBED_SEEDS = (
     "variant; static readings' noise: default_rng([seed, 13, c, r]); Gaussian-field runs: "
     "those of `fieldsense simulate` on the fitted configuration"
 )
+_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 EXTENT_STEP = 0.05
 """m: the prior's extent is rounded outwards to this step, so that runs share priors."""
 
@@ -119,55 +125,45 @@ def effects_of(cfg: Config, variant: str) -> Nonidealities:
 
 
 def run_study(
-    cfg: Config, runs: int, progress: Callable[[int, int], None] | None = None
+    cfg: Config,
+    runs: int,
+    progress: Callable[[int, int], None] | None = None,
+    workers: int | None = 1,
 ) -> TestbedResults:
     """Calibrate, plan, and fly every variant of every cell ``runs`` times (module docstring).
 
-    Computed with one BLAS thread, as the Gaussian-field study is: the sequential updates are
-    small products that many threads only slow down on a shared machine.
+    Each (cell, run) is one task, computed in ``workers`` spawned processes (``None``: one
+    per core; 1: in this process) with one BLAS thread each, as in the Gaussian-field study;
+    the numbers do not depend on the number of workers (every task seeds itself).
     """
-    with _single_thread_blas():
-        return _run_study(cfg, runs, progress)
-
-
-def _run_study(
-    cfg: Config, runs: int, progress: Callable[[int, int], None] | None
-) -> TestbedResults:
     cal = calibrate(cfg)
     fitted = cal.config
     text = config_text(fitted)
     statics, planners = tuple(cfg.study.static_counts), tuple(cfg.study.planners)
     variants = variants_of(cfg)
     steps = steps_of(fitted)
-    floors, _ = draw_fields(fitted, np.arange(runs), FIELD_STREAM)
     rmse = np.full((1 + len(variants), len(statics), len(planners), runs, len(steps)), np.nan)
     logs: dict[tuple[int, str], FlightLog] = {}
     finals: dict[tuple[int, str], Array] = {}
-    cells: dict[tuple[int, str], Cell] = {}
     static_values: dict[int, Array] = {}
-    total, done = len(statics) * len(planners) * runs * len(variants), 0
+    tasks = [(c, p, r) for c in statics for p in planners for r in range(-1, runs)]
+    total = len(tasks)
     if progress:
         progress(0, total)
-    for i, c in enumerate(statics):
-        for j, p in enumerate(planners):
-            cell = prepare(text, c, p)
-            cells[(c, p)] = cell
-            rmse[0, i, j] = simulate_chunk(text, c, p, np.arange(runs))[0]
-            for r in range(runs):
-                static = static_readings(fitted, cell, floors[r], r)
-                if r == 0 and static.values is not None:
-                    static_values[c] = static.values
-                for v, variant in enumerate(variants):
-                    rng = np.random.default_rng(
-                        [fitted.study.seed, FLIGHT_STREAM, c, PLANNER_INDEX[p], r]
-                    )
-                    log = fly(fitted, cell, floors[r], effects_of(fitted, variant), rng)
-                    rmse[1 + v, i, j, r], final = score(fitted, static, log, floors[r], steps)
-                    if r == 0 and variant == "real":
-                        logs[(c, p)], finals[(c, p)] = log, final
-                    done += 1
-                    if progress:
-                        progress(done, total)
+    for done, ((c, p, r), out) in enumerate(_results(text, tasks, runs, workers), start=1):
+        i, j = statics.index(c), planners.index(p)
+        if r < 0:
+            rmse[0, i, j] = out["gaussian"]
+        else:
+            rmse[1:, i, j, r] = out["rmse"]
+        if r == 0:
+            logs[(c, p)], finals[(c, p)] = out["log"], out["final"]
+            static_values[c] = out["static"]
+        if progress:
+            progress(done, total)
+    with _single_thread_blas():
+        cells = {(c, p): prepare(text, c, p) for c in statics for p in planners}
+    floor0 = draw_fields(fitted, np.arange(1), FIELD_STREAM)[0][0]
     return TestbedResults(
         cal,
         ("gaussian", *variants),
@@ -175,12 +171,61 @@ def _run_study(
         planners,
         steps,
         rmse,
-        floors[0],
+        floor0,
         logs,
         static_values,
         finals,
         cells,
     )
+
+
+Task = tuple[int, str, int]
+
+
+def _results(
+    text: str, tasks: list[Task], runs: int, workers: int | None
+) -> Iterator[tuple[Task, dict[str, Any]]]:
+    """The tasks' results as they finish (in this process when ``workers == 1``)."""
+    if workers == 1:
+        for task in tasks:
+            yield task, run_task(text, task, runs)
+        return
+    n = max(1, workers or os.cpu_count() or 1)
+    saved = {k: os.environ.get(k) for k in _BLAS_ENV}
+    os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))
+    try:
+        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(run_task, text, t, runs): t for t in tasks}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def run_task(text: str, task: Task, runs: int) -> dict[str, Any]:
+    """One task: run ``r`` of cell ``(c, p)`` over every variant (``r = -1``: the cell's
+    ``runs`` Gaussian-field runs); run 0 also returns its real flight's log and final map."""
+    c, p, r = task
+    with _single_thread_blas():
+        if r < 0:
+            return {"gaussian": simulate_chunk(text, c, p, np.arange(runs))[0]}
+        fitted = cell_config(text)
+        cell = prepare(text, c, p)
+        floor = draw_fields(fitted, np.array([r]), FIELD_STREAM)[0][0]
+        steps = steps_of(fitted)
+        static = static_readings(fitted, cell, floor, r)
+        out: dict[str, Any] = {"rmse": np.empty((len(variants_of(fitted)), len(steps)))}
+        for v, variant in enumerate(variants_of(fitted)):
+            rng = np.random.default_rng([fitted.study.seed, FLIGHT_STREAM, c, PLANNER_INDEX[p], r])
+            log = fly(fitted, cell, floor, effects_of(fitted, variant), rng)
+            out["rmse"][v], final = score(fitted, static, log, floor, steps)
+            if r == 0 and variant == "real":
+                out |= {"log": log, "final": final, "static": static.values}
+        return out
 
 
 def static_readings(cfg: Config, cell: Cell, floor: Array, run: int) -> Readings:

@@ -29,13 +29,14 @@ import numpy as np
 from fieldsense._typing import Array
 from fieldsense._version import __version__
 from fieldsense.config import Config, render
+from fieldsense.geometry.poses import Poses
 from fieldsense.gp.prior import area_from_config
 from fieldsense.io.rasters import write_fields
 from fieldsense.io.readings import ReadingsTable, write_readings
 from fieldsense.io.tables import atomic_path, atomic_write_text
 from fieldsense.study.report import write_csv
 from fieldsense.study.testbed import TESTBED_SEEDS, TestbedResults
-from fieldsense.testbed import NAMES
+from fieldsense.testbed import NAMES, FlightLog
 
 
 def _se(x: Array) -> float:
@@ -121,18 +122,23 @@ def cost_rows(res: TestbedResults) -> list[dict[str, Any]]:
 
 
 def flight_table(res: TestbedResults, count: int, planner: str) -> ReadingsTable:
-    """Run 0's real flight of a cell as a readings table: static nodes (at ``t = 0``, ids
-    ``s00``, ...) then the mobile node's logged readings."""
-    cell, log = res.cells[(count, planner)], res.logs[(count, planner)]
-    nodes = cell.placement.poses
+    """Run 0's real flight of a cell as a readings table (see :func:`log_table`)."""
+    return log_table(
+        res.cells[(count, planner)].placement.poses,
+        res.static_values[count],
+        res.logs[(count, planner)],
+    )
+
+
+def log_table(nodes: Poses, static_values: Array, log: FlightLog) -> ReadingsTable:
+    """A flight as a readings table: the static nodes' readings (at ``t = 0``, ids ``s00``,
+    ``s01``, ...; values in degC) first, then the mobile node's logged readings."""
     n = len(nodes)
-    values = res.static_values[count]
-    assert values is not None
     return ReadingsTable(
         np.concatenate([np.zeros(n), log.t]),
         np.concatenate([nodes.position, log.position]),
         np.concatenate([nodes.facing, log.facing]),
-        np.concatenate([values, log.value]),
+        np.concatenate([static_values, log.value]),
         np.array([f"s{k:02d}" for k in range(n)] + [""] * len(log.t)),
     )
 
