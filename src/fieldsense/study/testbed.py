@@ -259,14 +259,19 @@ def score(
 ) -> tuple[Array, Array]:
     """RMSE ``(T,)`` (degC) at each step of the estimate from the static readings and the
     logged readings so far, and the final mean map (degC), as ``fieldsense estimate`` would
-    compute them from the log (prior over the area grown to every footprint)."""
+    compute them from the log: readings logged outside the area are dropped, and the prior
+    covers the area grown to every footprint (rounded out to :data:`EXTENT_STEP`)."""
     area = area_from_config(cfg)
-    mobile = observations(Poses(log.position, log.facing), log.value, cfg, "flight log")
+    inside = area.contains(log.position[:, :2])  # the readings reader's rule (docs/data.md)
+    t = log.t[inside]
+    mobile = observations(
+        Poses(log.position[inside], log.facing[inside]), log.value[inside], cfg, "flight log"
+    )
     lower, upper = extent([static.footprint, mobile.footprint], area)
     lower = np.floor(lower / EXTENT_STEP) * EXTENT_STEP
     upper = np.ceil(upper / EXTENT_STEP) * EXTENT_STEP
     post = condition_in_chunks(_prior(cfg, *lower, *upper), static)
-    bounds = np.searchsorted(log.t, steps + 1e-9, side="right")
+    bounds = np.searchsorted(t, steps + 1e-9, side="right")
     curve, done = np.empty(len(steps)), 0
     for k, upto in enumerate(bounds):
         post, done = condition_in_chunks(post, mobile[done:upto]), int(upto)

@@ -132,7 +132,7 @@ def fly(plan: Plan, vehicle: Vehicle, rate: float, rng: np.random.Generator) -> 
     m = len(reading_t) * n_sub
     dt = 1.0 / (rate * n_sub)
     t = np.arange(1, m + 1, dtype=np.float64) * dt
-    ref_p, ref_v = reference(plan, t)
+    ref_p, ref_v = reference(plan, t - dt)  # the controller acts at each step's start
     w = _disturbance(rng, m, dt, vehicle.disturbance)
     out = np.empty((m, 6))  # x, y, vx, vy, ax, ay after each step
     rows = out.tolist()
