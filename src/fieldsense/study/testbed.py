@@ -41,7 +41,7 @@ import numpy as np
 from fieldsense._typing import Array
 from fieldsense.calibration.variogram import Fit, Variogram, empirical_variogram, fit_model
 from fieldsense.config import Config
-from fieldsense.geometry.poses import Poses
+from fieldsense.geometry.poses import NADIR, Poses
 from fieldsense.gp.fusion import condition_in_chunks, extent, observations
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import area_from_config, prior_from_config, sensor_from_config
@@ -222,7 +222,10 @@ def run_task(text: str, task: Task, runs: int) -> dict[str, Any]:
         for v, variant in enumerate(variants_of(fitted)):
             rng = np.random.default_rng([fitted.study.seed, FLIGHT_STREAM, c, PLANNER_INDEX[p], r])
             log = fly(fitted, cell, floor, effects_of(fitted, variant), rng)
-            out["rmse"][v], final = score(fitted, static, log, floor, steps)
+            if _on_plan(cell, log):
+                out["rmse"][v], final = score_on_plan(fitted, cell, static, log, floor)
+            else:
+                out["rmse"][v], final = score(fitted, static, log, floor, steps)
             if r == 0 and variant == "real":
                 out |= {"log": log, "final": final, "static": static.values}
         return out
@@ -278,6 +281,32 @@ def score(
         mean = post.predict_mean(area)
         curve[k] = np.sqrt(np.mean((mean - floor) ** 2))
     return curve, mean
+
+
+def _on_plan(cell: Cell, log: FlightLog) -> bool:
+    """Whether the logged poses are the plan's own (no dynamics, no pose noise)."""
+    return bool(
+        np.array_equal(log.position, cell.plan.positions(log.t))
+        and np.all(log.facing == NADIR)
+        and len(log.t) == len(cell.readings) - int(cell.bounds[0])
+    )
+
+
+def score_on_plan(
+    cfg: Config, cell: Cell, static: Readings, log: FlightLog, floor: Array
+) -> tuple[Array, Array]:
+    """:func:`score` for a flight logged exactly on the plan, by the Gaussian-field study's
+    own computation from the cell's Kalman gains (:mod:`fieldsense.study.cells`): the same
+    readings' functionals, so the same estimate up to the prior's extent (the planning
+    extent here), far faster."""
+    from fieldsense.study import cells
+
+    assert static.values is not None
+    values = np.concatenate([static.values, log.value])[:, None]
+    area = area_from_config(cfg)
+    run = cells._filtered if cell.gains is not None else cells._generic
+    rmse, finals = run(cfg, cell, area, floor[None], values)
+    return rmse[0], finals[0]
 
 
 @lru_cache(maxsize=8)
