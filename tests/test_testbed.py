@@ -300,3 +300,26 @@ def test_testbed_study_end_to_end_small(tmp_path: Path, capsys: pytest.CaptureFi
     assert abs(float(line.split(":")[1].split()[0]) - rmse[-1]) < 1e-3
     # a bad input is one line and exit status 2
     assert main(["testbed", "--fields", "0", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_flights_on_the_plan_score_as_the_direct_computation(tmp_path: Path) -> None:
+    # The fast path (the cell's Kalman gains, planning extent) and the direct one (condition
+    # on the logged readings, prior over the footprints' extent) differ only by the spectral
+    # basis, built to 1e-6 of the sill: the RMSE curves agree far below 1e-4 degC.
+    from fieldsense.study import testbed as tb
+    from fieldsense.study.cells import config_text, prepare, steps_of
+
+    config = tmp_path / "small.toml"
+    config.write_text(SMALL)
+    fitted = tb.calibrate(load(config)).config
+    cell = prepare(config_text(fitted), 2, "mi")
+    floor = draw_fields(fitted, np.arange(1), tb.FIELD_STREAM)[0][0]
+    static = tb.static_readings(fitted, cell, floor, 0)
+    for variant in ("ideal", "only_vibration", "only_downwash"):
+        log = tb.fly(fitted, cell, floor, tb.effects_of(fitted, variant), np.random.default_rng(0))
+        assert tb._on_plan(cell, log)
+        fast = tb.score_on_plan(fitted, cell, static, log, floor)[0]
+        direct = tb.score(fitted, static, log, floor, steps_of(fitted))[0]
+        np.testing.assert_allclose(fast, direct, rtol=0, atol=1e-4)
+    real = tb.fly(fitted, cell, floor, tb.effects_of(fitted, "real"), np.random.default_rng(0))
+    assert not tb._on_plan(cell, real)
