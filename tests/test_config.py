@@ -101,10 +101,39 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("study", "planners"): [[], ["grid", "astar"], ["mi", "mi"]],  # non-empty, known, distinct
     ("study", "static_counts"): [[], [0, -1]],  # non-empty, each >= 0
     ("study", "seed"): [-1],  # >= 0
+    ("testbed", "heaters"): [-1],  # >= 0
+    ("testbed", "tilt_deg"): [0.0, -10.0, 90.5],  # in (0, 90]
+    ("testbed", "emitter_height"): [0.0, -0.35],  # > 0
+    ("testbed", "beam_exponent"): [-1.0],  # >= 0
+    ("testbed", "spread"): [-0.01],  # >= 0
+    ("testbed", "calibration_fields"): [0],  # >= 1
+    ("testbed", "runs"): [0],  # >= 1
+    ("testbed", "max_speed"): [0.0, -0.5],  # > 0
+    ("testbed", "max_accel"): [0.0],  # > 0
+    ("testbed", "bandwidth"): [0.0],  # > 0
+    ("testbed", "disturbance"): [-0.05],  # >= 0
+    ("testbed", "vibration_deg"): [-1.0],  # >= 0
+    ("testbed", "self_heating_tau_s"): [0.0],  # > 0
+    ("testbed", "downwash_cooling"): [1.0, -0.1],  # in [0, 1)
+    ("testbed", "downwash_radius"): [0.0],  # > 0
+    ("testbed", "pose_noise_m"): [-0.002],  # >= 0
+    ("testbed", "pose_noise_deg"): [-0.2],  # >= 0
 }
 # Keys any value of the right type suits, and keys whose range is a cross-key rule.
-NO_RULE = {("field", "mean"), ("field", "estimate_mean")}
-CROSS_KEY = {("area", "flight_region"), ("platform", "start")}
+NO_RULE = {("field", "mean"), ("field", "estimate_mean")} | {
+    ("testbed", k)
+    for k in (
+        "ambient_c",
+        "self_heating_c",
+        "ablation",
+        "dynamics",
+        "vibration",
+        "self_heating",
+        "downwash",
+        "pose_noise",
+    )
+}
+CROSS_KEY = {("area", "flight_region"), ("platform", "start"), ("testbed", "hottest_c")}
 
 NAN, INF = math.nan, math.inf  # TOML `nan` and `inf`: not finite, so no valid number
 

@@ -12,7 +12,7 @@ import pytest
 from scipy import integrate
 
 from fieldsense.cli.main import main
-from fieldsense.config import Config, load
+from fieldsense.config import Config, ConfigError, load
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import NADIR, Poses
 from fieldsense.gp.prior import area_from_config, sensor_from_config
@@ -108,6 +108,11 @@ def test_temperature_range_holds_over_many_draws() -> None:
     assert np.all(np.mean(floors < 27.0, axis=(1, 2)) > 0.3)
     empty = Config().with_values(testbed={"heaters": 0})
     assert np.all(draw_fields(empty, np.arange(2), 99)[0] == 25.0)
+
+
+def test_hottest_must_exceed_ambient() -> None:
+    with pytest.raises(ConfigError, match=r"\[testbed\]\.hottest_c"):
+        Config().with_values(testbed={"hottest_c": 25.0})
 
 
 def _zigzag() -> Plan:
