@@ -34,7 +34,7 @@ def add_parser(sub: Any) -> None:
     )
     add_config_argument(c)
     c.add_argument("--fields", type=int, required=True, metavar="N", help="floors to draw")
-    c.add_argument("--out", type=Path, required=True, help="output folder")
+    c.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     c.add_argument(
         "--fly",
         choices=["grid", "entropy", "mi"],
