@@ -27,6 +27,7 @@ MODULES = (
     "fieldsense.cli.simulate",
     "fieldsense.cli.groundtruth",
     "fieldsense.cli.variogram",
+    "fieldsense.cli.fit",
     "fieldsense.cli.psf",
 )
 
