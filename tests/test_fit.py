@@ -107,7 +107,8 @@ SPECTRAL = [("gaussian", 1e-4), ("matern52", 1e-2)]
 def test_spectral_likelihood_equals_the_spectral_posterior(name: str, tol: float) -> None:
     readings = _ir_readings(3, 200, repeats=30, sensor=InfraredSensor())
     fb = fit_basis(name, LOWER, UPPER, (0.5, 0.75), tol, 2500)
-    assert fb is not None and fb.kernel_error <= tol
+    assert fb is not None
+    assert fb.kernel_error <= tol
     sill, a, white = np.exp(X)
     model = make_model(name, sill, a, white - 0.25)
     scale = np.sqrt(np.maximum(model.spectral_density(fb.omega), 0.0))
@@ -196,7 +197,8 @@ def test_cli_writes_a_field_table(tmp_path: Path, capsys: pytest.CaptureFixture[
     v = _draw(4, xy, 4.0, 0.6, 0.25)
     csv = tmp_path / "r.csv"
     rows = [
-        f"{i * 0.1:g},{x:.6f},{y:.6f},1.8,{val:.6f}" for i, ((x, y), val) in enumerate(zip(xy, v))
+        f"{i * 0.1:g},{x:.6f},{y:.6f},1.8,{val:.6f}"
+        for i, ((x, y), val) in enumerate(zip(xy, v, strict=True))
     ]
     csv.write_text("t,x,y,z,value\n" + "\n".join(rows) + "\n", encoding="utf-8")
     cfg = tmp_path / "c.toml"
@@ -205,7 +207,9 @@ def test_cli_writes_a_field_table(tmp_path: Path, capsys: pytest.CaptureFixture[
     argv = ["fit", str(cfg), "--readings", str(csv), "--out", str(out), "--restarts", "2"]
     assert main([*argv, "--models", "gaussian", "spherical"]) == 0
     printed = capsys.readouterr().out
-    assert "gaussian" in printed and "spherical" in printed and "best model by BIC" in printed
+    assert "gaussian" in printed
+    assert "spherical" in printed
+    assert "best model by BIC" in printed
     table = tomllib.loads(out.read_text(encoding="utf-8"))["field"]
     assert table["model"] in ("gaussian", "spherical")
     loaded = load(out)  # the written table is a valid configuration
@@ -214,5 +218,6 @@ def test_cli_writes_a_field_table(tmp_path: Path, capsys: pytest.CaptureFixture[
     bad = tmp_path / "bad.toml"
     assert main([*argv[:-4], "--out", str(bad), "--range-bounds", "1", "0.5"]) == 2
     err = capsys.readouterr().err
-    assert "--range-bounds" in err and len(err.strip().splitlines()) == 1
+    assert "--range-bounds" in err
+    assert len(err.strip().splitlines()) == 1
     assert not bad.exists()
