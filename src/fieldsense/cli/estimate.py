@@ -19,7 +19,7 @@ from fieldsense._version import __version__
 from fieldsense.cli.common import add_log_options, command, load_config, log_options
 from fieldsense.config import Config, render
 from fieldsense.errors import InputError
-from fieldsense.evaluation.metrics import rmse
+from fieldsense.evaluation.metrics import Calibration, calibration, rmse
 from fieldsense.gp.fusion import condition_in_chunks, extent, observations
 from fieldsense.gp.posterior import Estimate
 from fieldsense.gp.prior import area_from_config, prior_from_config
@@ -40,6 +40,7 @@ class EstimateResult:
     solver: str
     rmse: float | None
     out: Path
+    calibration: Calibration | None = None
 
     def lines(self) -> list[str]:
         """Human-readable report lines."""
@@ -53,6 +54,8 @@ class EstimateResult:
         ]
         if self.rmse is not None:
             out.append(f"RMSE against truth: {self.rmse:.3f} degC")
+        if self.calibration is not None:
+            out.append(self.calibration.line())
         out.append(f"wrote {self.out}")
         return out
 
@@ -143,10 +146,16 @@ def estimate_from_files(
         "solver": type(post).__name__,
         "mean_level_degC": est.level,
     }
-    if score is not None:
+    calib = None
+    if truth_values is not None:
+        calib = calibration(est.mean, est.std, truth_values, cfg.field.nugget)
+    if score is not None and calib is not None:
         attrs["rmse_degC"] = score
+        attrs["crps_degC"] = calib.crps
+        for p, c in calib.coverage.items():
+            attrs[f"coverage_{100 * p:.0f}"] = c
     write_fields(out, area, variables, attrs=attrs)
-    return EstimateResult(est, report, type(post).__name__, score, out)
+    return EstimateResult(est, report, type(post).__name__, score, out, calib)
 
 
 HELP = "fuse readings into mean and std maps (NetCDF)"
