@@ -134,6 +134,15 @@ class PlannerConfig:
     rings: int = _key(
         1, "", "rings of candidates (1: the circle only)", "int", ">= 1", lambda v: v >= 1
     )
+    learn: bool = _key(
+        False,
+        "",
+        "refit [field] from the readings during the flight; greedy planners replan",
+        "bool",
+    )
+    learn_period_s: float = _key(
+        10.0, "s", "of flight between refits when learn = true", "number", "> 0", _positive
+    )
 
 
 @dataclass(frozen=True)

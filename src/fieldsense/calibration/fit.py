@@ -33,6 +33,7 @@ from scipy import optimize
 from fieldsense._typing import Array
 from fieldsense.calibration.likelihood import (
     MATERN_NU,
+    MAX_DENSE_NODE_PAIRS,
     DenseLikelihood,
     Evaluation,
     Grouped,
@@ -84,8 +85,9 @@ class FitOptions:
     restarts
         Starting ranges, spread log-evenly over the range bounds.
     solver
-        ``auto`` (dense up to :data:`DENSE_READINGS` distinct readings, else spectral when
-        the model has a closed-form density), ``dense`` or ``spectral``.
+        ``auto`` (dense up to :data:`DENSE_READINGS` distinct readings and
+        :data:`~fieldsense.calibration.likelihood.MAX_DENSE_NODE_PAIRS` quadrature-node
+        pairs, else spectral when the model has a closed-form density), ``dense`` or ``spectral``.
     tolerance
         Kernel error of the fitting basis, in units of the sill.
     max_modes
@@ -96,6 +98,9 @@ class FitOptions:
         Known mean (degC), or ``None`` to profile it out.
     profile_points
         Points of the range's profile likelihood (dense solver; 0 to skip).
+    errors
+        Compute standard errors and the range interval (six more gradient evaluations,
+        and the profile); off for quick refits during a flight.
     """
 
     restarts: int = 4
@@ -105,6 +110,7 @@ class FitOptions:
     window: float = 1.2
     mean: float | None = None
     profile_points: int = 25
+    errors: bool = True
 
 
 @dataclass(frozen=True)
@@ -234,7 +240,9 @@ def _use_spectral(name: str, problem: Problem, opts: FitOptions) -> bool:
         if not closed_form:
             raise ValueError(f"the spectral fit needs a closed-form spectral density ({name})")
         return True
-    return closed_form and len(problem.data.values) > DENSE_READINGS
+    m, q = problem.data.footprint.weights.shape
+    dense_ok = m <= DENSE_READINGS and (m * q) ** 2 <= MAX_DENSE_NODE_PAIRS
+    return closed_form and not dense_ok
 
 
 class _Spectral:
@@ -331,9 +339,9 @@ def _fit_once(
     x = best[0]
     at = _at_bound(x, problem.bounds)
     e = lik(x)
-    se = standard_errors(lik, x, at, prior_side)
+    se = standard_errors(lik, x, at, prior_side) if opts.errors else np.full(3, math.nan)
     profile = None
-    if not spectral and opts.profile_points > 0:
+    if not spectral and opts.profile_points > 0 and opts.errors:
         profile = profile_range(lik, x, problem.bounds, opts.profile_points)
     interval, kind = range_interval(x, se, e.value, profile)
     counted = evaluations + lik.evaluations
@@ -449,3 +457,11 @@ def _crossing(ranges: Array, values: Array, lmax: float, i: int, j: int) -> floa
     di, dj = 2 * (lmax - values[i]) - CHI2_95, 2 * (lmax - values[j]) - CHI2_95
     t = di / (di - dj) if dj != di else 0.0
     return float(math.exp(math.log(ranges[i]) + t * (math.log(ranges[j]) - math.log(ranges[i]))))
+
+
+def refit(problem: Problem, previous: ModelFit, opts: FitOptions) -> ModelFit:
+    """A quick refit warm-started at ``previous`` (one start, no standard errors): the
+    online learner's step. The fallback prior stays on when ``previous`` used it."""
+    quick = replace(opts, errors=False)
+    side = problem.side if previous.prior is not None else None
+    return _fit_once(previous.model, problem, quick, previous.x, side)

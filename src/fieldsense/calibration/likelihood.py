@@ -340,49 +340,111 @@ def _window_error(
     return float(np.max(np.abs(approx - model.matrix(pts, nugget=False))))
 
 
-class SpectralLikelihood:
-    """``l(x)`` of the reduced-rank model in a fixed basis (see the module docstring)."""
+@dataclass(frozen=True)
+class SpectralSums:
+    """What the spectral likelihood keeps of the readings: sums that add over batches.
 
-    def __init__(self, name: str, data: Grouped, fb: FitBasis, mean: float | None = None) -> None:
-        self.name, self.data, self.fb, self.known_mean = name, data, fb, mean
-        phi = fb.basis.features(data.footprint)  # raw: scale is one
+    ``a = Phi' Gamma^-1 Phi``, ``pv = Phi' Gamma^-1 v``, ``p1 = Phi' Gamma^-1 1``, the scalars
+    ``vv = v' Gamma^-1 v + within``, ``v1``, ``oo``, ``n`` readings and ``log_gamma`` =
+    ``sum log c``. Readings of one footprint in different batches are separate groups,
+    which is still exact (the factorisation of :func:`group_repeats` holds per group).
+    """
+
+    a: Array
+    pv: Array
+    p1: Array
+    vv: float
+    v1: float
+    oo: float
+    n: int
+    log_gamma: float
+
+    @classmethod
+    def of(cls, data: Grouped, fb: FitBasis) -> SpectralSums:
+        """The sums of grouped readings in basis ``fb``."""
+        phi = fb.basis.features(data.footprint)  # raw eigenfunctions: scale is one
         wphi = phi / data.gamma[:, None]
-        self._a = phi.T @ wphi
-        self._pv = wphi.T @ data.values
-        self._p1 = wphi.T @ np.ones(len(data.values))
-        self._vv = float(data.values @ (data.values / data.gamma))
-        self._v1 = float(np.sum(data.values / data.gamma))
-        self._oo = float(np.sum(1.0 / data.gamma))
+        return cls(
+            phi.T @ wphi,
+            wphi.T @ data.values,
+            wphi.T @ np.ones(len(data.values)),
+            float(data.values @ (data.values / data.gamma)) + data.within,
+            float(np.sum(data.values / data.gamma)),
+            float(np.sum(1.0 / data.gamma)),
+            data.n,
+            data.log_gamma,
+        )
+
+    def __add__(self, other: SpectralSums) -> SpectralSums:
+        return SpectralSums(
+            self.a + other.a,
+            self.pv + other.pv,
+            self.p1 + other.p1,
+            self.vv + other.vv,
+            self.v1 + other.v1,
+            self.oo + other.oo,
+            self.n + other.n,
+            self.log_gamma + other.log_gamma,
+        )
+
+
+class SpectralLikelihood:
+    """``l(x)`` of the reduced-rank model in a fixed basis (see the module docstring).
+
+    Build it from grouped readings, or from :class:`SpectralSums` (``sums``) to extend a
+    previous one with new readings without recomputing the old ones' features.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        data: Grouped | None,
+        fb: FitBasis,
+        mean: float | None = None,
+        sums: SpectralSums | None = None,
+    ) -> None:
+        self.name, self.fb, self.known_mean = name, fb, mean
+        if sums is None:
+            if data is None:
+                raise ValueError("give the readings or their sums")
+            sums = SpectralSums.of(data, fb)
+        self.sums = sums
         self.evaluations = 0
+
+    def extended(self, data: Grouped) -> SpectralLikelihood:
+        """The likelihood of these readings and ``data`` (only ``data``'s features computed)."""
+        return SpectralLikelihood(
+            self.name, None, self.fb, self.known_mean, self.sums + SpectralSums.of(data, self.fb)
+        )
 
     def __call__(self, x: Array) -> Evaluation:
         """``l`` and its gradient at ``x = (log sill, log range, log white)``."""
         self.evaluations += 1
         sill, rng, white = (float(v) for v in np.exp(x))
-        d = self.data
+        d = self.sums
         density = np.maximum(make_model(self.name, sill, rng).spectral_density(self.fb.omega), 0)
         sd = np.sqrt(density)
         m = sd.size
-        b = self._a * np.outer(sd, sd) / white
+        b = d.a * np.outer(sd, sd) / white
         b[np.diag_indices(m)] += 1.0
         chol, info = linalg.lapack.dpotrf(b, lower=1)
         if info != 0:
             raise np.linalg.LinAlgError("B is not positive definite")
-        g1, gv = sd * self._p1, sd * self._pv
+        g1, gv = sd * d.p1, sd * d.pv
         sol = linalg.cho_solve((chol, True), np.column_stack([g1, gv]))
-        oo = (self._oo - float(g1 @ sol[:, 0]) / white) / white
+        oo = (d.oo - float(g1 @ sol[:, 0]) / white) / white
         if self.known_mean is None:
-            ov = (self._v1 - float(g1 @ sol[:, 1]) / white) / white
+            ov = (d.v1 - float(g1 @ sol[:, 1]) / white) / white
             mean, mean_se = ov / oo, 1.0 / math.sqrt(oo)
         else:
             mean, mean_se = self.known_mean, 0.0
         g = gv - mean * g1
         beta = sol[:, 1] - mean * sol[:, 0]
-        uu = self._vv - 2 * mean * self._v1 + mean * mean * self._oo + d.within
+        uu = d.vv - 2 * mean * d.v1 + mean * mean * d.oo
         gb = float(g @ beta)
         quad = (uu - gb / white) / white
-        logdet = len(d.values) * math.log(white) + float(np.sum(np.log(d.gamma)))
-        logdet += 2.0 * float(np.sum(np.log(np.diag(chol)))) + _within_logdet(d, white)
+        # log|C| = n log w + sum log c + log|B| (group factors and within-group parts cancel)
+        logdet = d.n * math.log(white) + d.log_gamma + 2.0 * float(np.sum(np.log(np.diag(chol))))
         inv, info = linalg.lapack.dpotri(chol, lower=1)
         binv_diag = np.diag(inv).copy()
         fit_term = (beta / white) ** 2

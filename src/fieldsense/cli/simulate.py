@@ -59,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
+    if cfg.planner.learn:
+        return _learning(cfg, out, runs, args.quiet)
     tic = time.perf_counter()
     try:
         store = run_tasks(
@@ -87,4 +89,38 @@ def run(args: argparse.Namespace) -> int:
     for v in verdicts:
         where = f" ({v['static']} static)" if v["static"] != "" else ""
         print(f"claim {v['claim']}{where}: {v['statement']}: {v['confirmed']} — {v['numbers']}")
+    return 0
+
+
+def _learning(cfg: Any, out: Path, runs: int, quiet: bool) -> int:
+    """``[planner] learn = true``: the learned-statistics study (fieldsense.study.learning)."""
+    import numpy as np
+
+    from fieldsense.io.tables import atomic_path
+    from fieldsense.study.learning import cases, learning_figure, learning_study, summary_lines
+    from fieldsense.study.runner import print_progress
+
+    print(
+        f"learning study: {runs} runs x {len(cases())} flights per greedy planner (known "
+        f"statistics, fixed wrong ranges, learned every {cfg.planner.learn_period_s:g} s); "
+        "one process"
+    )
+    tic = time.perf_counter()
+    res = learning_study(cfg, runs, None if quiet else print_progress())
+    out.mkdir(parents=True, exist_ok=True)
+    lines = summary_lines(res)
+    with atomic_path(out / "learning.txt") as tmp:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with atomic_path(out / "learning.npz") as tmp, tmp.open("wb") as fh:
+        arrays: dict[str, Any] = {f"rmse {p} {c}": v for (p, c), v in res.rmse.items()}
+        np.savez(fh, **{"times": res.times, **arrays})
+    fig = learning_figure(res)
+    with atomic_path(out / "learning.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=110)  # type: ignore[attr-defined]
+    print(
+        f"{runs} runs in {time.perf_counter() - tic:.0f} s; wrote {out / 'learning.txt'}, "
+        "learning.npz and learning.png"
+    )
+    for line in lines:
+        print(line)
     return 0

@@ -1,0 +1,247 @@
+"""Learning the field's statistics during the flight, and replanning with them (issue 13).
+
+With ``[planner] learn = true`` the statistics are refitted every ``learn_period_s`` seconds
+of flight from everything read so far (:func:`learn`): warm-started at the last estimate,
+one start, no standard errors (:func:`fieldsense.calibration.fit.refit`). With the spectral
+solver the readings' sums in the current basis are kept and only the new readings'
+features computed (:class:`~fieldsense.calibration.likelihood.SpectralSums`), so a refit
+costs the optimisation alone while the range stays inside the basis' window; leaving it
+rebuilds the basis over every reading. The greedy planners then continue from the
+posterior of the new model given every reading (:func:`learning_flight`): with fixed
+statistics the plan depends on the poses only, with learned ones on the values read.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fieldsense._typing import Array
+from fieldsense.calibration.fit import (
+    Bounds,
+    FitOptions,
+    ModelFit,
+    Problem,
+    _minimise,
+    _use_spectral,
+    refit,
+)
+from fieldsense.calibration.likelihood import Grouped, SpectralLikelihood, fit_basis, group_repeats
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import CovarianceModel, make_model
+from fieldsense.gp.posterior import Posterior
+from fieldsense.planning.information import best, entropy_gain, mi_gain
+from fieldsense.planning.planners.base import Problem as PlanProblem
+from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
+from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.sensors import Footprint
+
+
+def merge(batches: tuple[Grouped, ...]) -> Grouped:
+    """Grouped readings of several batches (groups kept per batch: still exact)."""
+    return Grouped(
+        Footprint.concat([b.footprint for b in batches]),
+        np.concatenate([b.values for b in batches]),
+        np.concatenate([b.gamma for b in batches]),
+        sum(b.n for b in batches),
+        sum(b.within for b in batches),
+        sum(b.log_gamma for b in batches),
+    )
+
+
+@dataclass(frozen=True)
+class LearnerState:
+    """The online learner: the readings so far, the current fit and (spectral) the sums.
+
+    Build it with :func:`start`; :func:`learn` returns the next state.
+    """
+
+    name: str
+    lower: Array
+    upper: Array
+    bounds: Bounds
+    side: float
+    opts: FitOptions
+    batches: tuple[Grouped, ...]
+    fit: ModelFit
+    likelihood: SpectralLikelihood | None = None
+    refits: int = 0
+
+
+def start(
+    model: CovarianceModel,
+    noise_var: float,
+    mean: float,
+    lower: Array,
+    upper: Array,
+    bounds: Bounds,
+    side: float,
+    opts: FitOptions,
+) -> LearnerState:
+    """A learner whose first estimate is the prior model (e.g. the configuration's)."""
+    nan = np.full(3, math.nan)
+    white = model.nugget + noise_var
+    first = ModelFit(
+        model.name, model.sill, model.range, white, mean, math.nan, math.nan, math.nan, nan,
+        (math.nan, math.nan), "none", (), 0, "prior",
+    )  # fmt: skip
+    return LearnerState(model.name, lower, upper, bounds, side, opts, (), first)
+
+
+def learn(state: LearnerState, readings: Readings) -> LearnerState:
+    """Add ``readings`` (with values) and refit, warm-started at the current estimate."""
+    batch = group_repeats(readings)
+    batches = (*state.batches, batch)
+    data = merge(batches)
+    problem = Problem(data, state.lower, state.upper, state.bounds, state.side)
+    if not _use_spectral(state.name, problem, state.opts):
+        fit = refit(problem, state.fit, state.opts)
+        return replace(state, batches=batches, fit=fit, likelihood=None, refits=state.refits + 1)
+    x0 = np.clip(state.fit.x, *np.array(state.bounds.log()).T)
+    lik = state.likelihood
+    if lik is not None and _inside(lik, float(math.exp(x0[1]))):
+        lik = lik.extended(batch)
+    else:
+        lik = _new_likelihood(state, data, float(math.exp(x0[1])))
+    bounds = state.bounds.log()
+    bounds[1] = (math.log(lik.fb.window[0]), math.log(lik.fb.window[1]))
+    x, _ = _minimise(lik, x0, bounds, None)
+    a = float(math.exp(x[1]))
+    if not _inside(lik, a, margin=1.001):  # left the window: rebuild around the new range
+        lik = _new_likelihood(state, data, a)
+        bounds[1] = (math.log(lik.fb.window[0]), math.log(lik.fb.window[1]))
+        x, _ = _minimise(lik, x, bounds, None)
+    e = lik(x)
+    sill, range_m, white = (float(v) for v in np.exp(x))
+    fit = replace(
+        state.fit,
+        sill=sill,
+        range=range_m,
+        white=white,
+        mean=e.mean,
+        mean_se=e.mean_se,
+        log_likelihood=e.value,
+        evaluations=lik.evaluations,
+        solver=f"spectral ({lik.fb.basis.size} modes)",
+    )
+    return replace(state, batches=batches, fit=fit, likelihood=lik, refits=state.refits + 1)
+
+
+def _inside(lik: SpectralLikelihood, a: float, margin: float = 1.0) -> bool:
+    lo, hi = lik.fb.window
+    return lo * margin <= a <= hi / margin
+
+
+def _new_likelihood(state: LearnerState, data: Grouped, centre: float) -> SpectralLikelihood:
+    w = state.opts.window
+    lo_b, hi_b = state.bounds.range
+    window = (max(lo_b, centre / w), min(hi_b, centre * w))
+    fb = fit_basis(
+        state.name, state.lower, state.upper, window, state.opts.tolerance, state.opts.max_modes
+    )
+    if fb is None:
+        raise ValueError(
+            f"{state.name}: no fitting basis for ranges {window[0]:.3g}-{window[1]:.3g} m"
+        )
+    return SpectralLikelihood(state.name, data, fb, state.opts.mean)
+
+
+def fitted_model(state: LearnerState, noise_var: float) -> CovarianceModel:
+    """The current estimate as a covariance model (nugget = white - noise variance, >= 0)."""
+    f = state.fit
+    return make_model(f.model, f.sill, f.range, max(f.white - noise_var, 0.0))
+
+
+@dataclass(frozen=True)
+class LearningTrace:
+    """A flight with online learning.
+
+    Attributes
+    ----------
+    times
+        ``(T,)`` decision times (s), the first 0.
+    path
+        ``(T, 2)`` positions (m).
+    ranges
+        ``(T,)`` range (m) in use after each decision.
+    readings
+        Every reading taken, with values.
+    posterior
+        The final posterior (of the last model, given every reading).
+    """
+
+    times: Array
+    path: Array
+    ranges: Array
+    readings: Readings
+    posterior: Posterior
+
+
+def learning_flight(
+    problem: PlanProblem,
+    planner: GreedyPlanner,
+    read: Callable[[Readings], Readings],
+    make_prior: Callable[[CovarianceModel, float], Posterior],
+    learner: LearnerState | None,
+    period_s: float,
+    noise_var: float,
+    on_decision: Callable[[float, Posterior], None] | None = None,
+) -> LearningTrace:
+    """Fly the greedy planner, reading values with ``read``, refitting every ``period_s``.
+
+    ``make_prior(model, mean)`` builds the prior of a model (the static nodes' readings are
+    passed to ``read`` first when the problem's prior has them: here the prior is built
+    from scratch, so static readings belong in the first batch the caller reads). Without
+    ``learner`` the statistics stay those of ``problem.prior`` (the known- or fixed-model
+    flights the study compares with). ``on_decision(t, posterior)`` sees each posterior.
+    """
+    p = problem.platform
+    post = problem.prior
+    post_all = post.condition(problem.lattice.readings) if problem.lattice else post
+    here = np.array(p.start, dtype=float)
+    times, points, ranges = [0.0], [here], [post.model.range]
+    taken: list[Readings] = []
+    t, next_fit, learned = 0.0, period_s, 0
+    if on_decision is not None:
+        on_decision(0.0, post)
+    while t < p.budget_s - 1e-9:
+        step = min(p.decision_period_s, p.budget_s - t)
+        cand = planner.candidates(problem, here, p.speed * step)
+        probe = _probe(problem, cand)
+        if planner.criterion == "mi" and problem.lattice is not None:
+            gain = mi_gain(post, post_all, probe, problem.lattice)
+        else:
+            gain = entropy_gain(post, probe)
+        nxt = cand[best(gain)]
+        flown = read(_segment_readings(problem, here, nxt, t, step))
+        taken.append(flown)
+        t += step
+        if learner is not None and t >= next_fit - 1e-9:
+            learner = learn(learner, Readings.concat(taken[learned:]))
+            learned = len(taken)
+            post = make_prior(fitted_model(learner, noise_var), learner.fit.mean)
+            post = post.condition(Readings.concat(taken))
+            post_all = post.condition(problem.lattice.readings) if problem.lattice else post
+            next_fit += period_s
+        else:
+            post = post.condition(flown)
+            if planner.criterion == "mi":
+                post_all = post_all.condition(flown)
+        here = nxt
+        times.append(t)
+        points.append(nxt)
+        ranges.append(post.model.range)
+        if on_decision is not None:
+            on_decision(t, post)
+    return LearningTrace(
+        np.array(times), np.array(points), np.array(ranges), Readings.concat(taken), post
+    )
+
+
+def _probe(problem: PlanProblem, cand: Array) -> Readings:
+    from fieldsense.sensing.readings import observe
+
+    return observe(problem.sensor, Poses.nadir(cand, problem.platform.height))
