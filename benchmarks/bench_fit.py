@@ -4,9 +4,11 @@ Run: ``.venv/bin/python benchmarks/bench_fit.py [--repeats N]``. A field is draw
 default configuration's model (Gaussian, sill 36 degC^2, range 0.646 m), read by the
 default infrared sensor at 1.8 m along a lawnmower path of 3,600 readings (two minutes at
 31 Hz in time, though spread over the area), with noise 0.5 degC. The refit is the online
-learner's step: warm-started at the fit of the first 3,000 readings, with the spectral
-solver (:func:`fieldsense.calibration.fit.refit`); the full fit (4 restarts, standard
-errors) is timed beside it. Target: the refit <= 1 s. Medians of several runs, BLAS
+learner's step (:func:`fieldsense.calibration.online.learn`): the learner holds the first
+3,000 readings' sums in its spectral basis and is warm-started at their fit; the step adds
+the last 600 readings (their features only) and re-optimises. Beside it: the same refit
+from scratch (every reading's features, :func:`fieldsense.calibration.fit.refit`) and the
+full fit (4 restarts, standard errors). Target: the refit <= 1 s. Medians of several runs, BLAS
 threads pinned to one and printed.
 """
 
@@ -28,6 +30,7 @@ from fieldsense.calibration.fit import (
     refit,
 )
 from fieldsense.calibration.likelihood import group_repeats
+from fieldsense.calibration.online import learn, start
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.fields import GridSampler
@@ -65,19 +68,36 @@ def main() -> None:
         print("BLAS:", [(i["internal_api"], i["num_threads"]) for i in threadpool_info()])
         r, cfg = readings(3600, 0)
         opts = FitOptions(solver="spectral")
+        prob = problem_of(r, cfg)
+        model = model_from_config(cfg)
+        state = start(model, 0.25, cfg.field.mean, prob.lower, prob.upper, prob.bounds, 4.0, opts)
+        state = learn(state, r[:3000])  # the learner after 3,000 readings
+        times, cpu, steps = [], [], []
+        for _ in range(args.repeats):
+            t, c = time.perf_counter(), time.process_time()
+            steps.append(learn(state, r[3000:]))
+            times.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
+        last = steps[-1].fit
+        print(
+            f"online refit at 3600 infrared readings (+600 new, warm-started): median "
+            f"{statistics.median(times):.3f} s over {args.repeats} runs (min {min(times):.3f}, "
+            f"max {max(times):.3f}), CPU time median {statistics.median(cpu):.3f} s (one "
+            f"thread: what a quiet machine's wall time would be); {last.evaluations} "
+            "likelihood evaluations; "
+            f"{last.solver}; sill {last.sill:.3g} degC^2, range {last.range:.4g} m, white "
+            f"{last.white:.3g} degC^2 (truth 36, 0.646, 0.25)"
+        )
         first = fit_model("gaussian", problem_of(r[:3000], cfg), opts)
         times, fits = [], []
         for _ in range(args.repeats):
             t = time.perf_counter()
             fits.append(refit(problem_of(r, cfg), first, opts))
             times.append(time.perf_counter() - t)
-        last: ModelFit = fits[-1]
+        again: ModelFit = fits[-1]
         print(
-            f"refit after {r.footprint.weights.shape[0]} infrared readings, warm-started: "
-            f"median {statistics.median(times):.3f} s over {args.repeats} runs "
-            f"(min {min(times):.3f}, max {max(times):.3f}); {last.evaluations} likelihood "
-            f"evaluations; {last.solver}; sill {last.sill:.3g} degC^2, range "
-            f"{last.range:.4g} m, white {last.white:.3g} degC^2 (truth 36, 0.646, 0.25)"
+            f"refit from scratch (all 3600 readings' features): median "
+            f"{statistics.median(times):.3f} s; {again.evaluations} likelihood evaluations"
         )
         t = time.perf_counter()
         full = fit_model("gaussian", problem_of(r, cfg), opts)

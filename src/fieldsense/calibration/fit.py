@@ -197,7 +197,11 @@ def _prior_term(x: Array, side: float) -> tuple[float, Array]:
 
 
 def _minimise(
-    f: Objective, x0: Array, bounds: list[tuple[float, float]], prior_side: float | None
+    f: Objective,
+    x0: Array,
+    bounds: list[tuple[float, float]],
+    prior_side: float | None,
+    maxiter: int = 15000,
 ) -> tuple[Array, float]:
     def neg(x: Array) -> tuple[float, Array]:
         try:
@@ -210,7 +214,9 @@ def _minimise(
             value, grad = value + pv, grad + pg
         return -value, -grad
 
-    res = optimize.minimize(neg, x0, jac=True, method="L-BFGS-B", bounds=bounds)
+    res = optimize.minimize(
+        neg, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": maxiter}
+    )
     return np.asarray(res.x, dtype=np.float64), -float(res.fun)
 
 
@@ -459,9 +465,11 @@ def _crossing(ranges: Array, values: Array, lmax: float, i: int, j: int) -> floa
     return float(math.exp(math.log(ranges[i]) + t * (math.log(ranges[j]) - math.log(ranges[i]))))
 
 
-def refit(problem: Problem, previous: ModelFit, opts: FitOptions) -> ModelFit:
-    """A quick refit warm-started at ``previous`` (one start, no standard errors): the
-    online learner's step. The fallback prior stays on when ``previous`` used it."""
+def refit(
+    problem: Problem, previous: ModelFit, opts: FitOptions, prior: bool | None = None
+) -> ModelFit:
+    """A quick refit warm-started at ``previous`` (one start, no standard errors). The
+    range prior is used when ``prior`` is true, or (``None``) when ``previous`` used it."""
     quick = replace(opts, errors=False)
-    side = problem.side if previous.prior is not None else None
-    return _fit_once(previous.model, problem, quick, previous.x, side)
+    use = previous.prior is not None if prior is None else prior
+    return _fit_once(previous.model, problem, quick, previous.x, problem.side if use else None)

@@ -2,7 +2,10 @@
 
 With ``[planner] learn = true`` the statistics are refitted every ``learn_period_s`` seconds
 of flight from everything read so far (:func:`learn`): warm-started at the last estimate,
-one start, no standard errors (:func:`fieldsense.calibration.fit.refit`). With the spectral
+one start, no standard errors, at most :data:`MAX_ITERATIONS` iterations, and always
+under the weakly-informative prior on the range of :mod:`fieldsense.calibration.fit` (the
+first seconds of a flight say little about the range, and a maximum-likelihood range that
+wanders off to a few centimetres would make the next plan worse, not better). With the spectral
 solver the readings' sums in the current basis are kept and only the new readings'
 features computed (:class:`~fieldsense.calibration.likelihood.SpectralSums`), so a refit
 costs the optimisation alone while the range stays inside the basis' window; leaving it
@@ -21,6 +24,8 @@ import numpy as np
 
 from fieldsense._typing import Array
 from fieldsense.calibration.fit import (
+    PRIOR_RANGE_FACTOR,
+    PRIOR_RANGE_FRACTION,
     Bounds,
     FitOptions,
     ModelFit,
@@ -38,6 +43,9 @@ from fieldsense.planning.planners.base import Problem as PlanProblem
 from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
+
+MAX_ITERATIONS = 30
+"""L-BFGS-B iterations per refit window: bounds the time a refit takes during a flight."""
 
 
 def merge(batches: tuple[Grouped, ...]) -> Grouped:
@@ -98,7 +106,7 @@ def learn(state: LearnerState, readings: Readings) -> LearnerState:
     data = merge(batches)
     problem = Problem(data, state.lower, state.upper, state.bounds, state.side)
     if not _use_spectral(state.name, problem, state.opts):
-        fit = refit(problem, state.fit, state.opts)
+        fit = refit(problem, state.fit, state.opts, prior=True)
         return replace(state, batches=batches, fit=fit, likelihood=None, refits=state.refits + 1)
     x0 = np.clip(state.fit.x, *np.array(state.bounds.log()).T)
     lik = state.likelihood
@@ -106,14 +114,18 @@ def learn(state: LearnerState, readings: Readings) -> LearnerState:
         lik = lik.extended(batch)
     else:
         lik = _new_likelihood(state, data, float(math.exp(x0[1])))
+        if lik is None:
+            raise ValueError(f"{state.name}: no fitting basis near range {math.exp(x0[1]):.3g} m")
     bounds = state.bounds.log()
     bounds[1] = (math.log(lik.fb.window[0]), math.log(lik.fb.window[1]))
-    x, _ = _minimise(lik, x0, bounds, None)
+    x, _ = _minimise(lik, x0, bounds, state.side, MAX_ITERATIONS)
     a = float(math.exp(x[1]))
     if not _inside(lik, a, margin=1.001):  # left the window: rebuild around the new range
-        lik = _new_likelihood(state, data, a)
-        bounds[1] = (math.log(lik.fb.window[0]), math.log(lik.fb.window[1]))
-        x, _ = _minimise(lik, x, bounds, None)
+        moved = _new_likelihood(state, data, a)
+        if moved is not None:  # else the range stays at the edge of what a basis serves
+            lik = moved
+            bounds[1] = (math.log(lik.fb.window[0]), math.log(lik.fb.window[1]))
+            x, _ = _minimise(lik, x, bounds, state.side, MAX_ITERATIONS)
     e = lik(x)
     sill, range_m, white = (float(v) for v in np.exp(x))
     fit = replace(
@@ -126,6 +138,8 @@ def learn(state: LearnerState, readings: Readings) -> LearnerState:
         log_likelihood=e.value,
         evaluations=lik.evaluations,
         solver=f"spectral ({lik.fb.basis.size} modes)",
+        prior=f"lognormal(median {PRIOR_RANGE_FRACTION * state.side:.3g} m, "
+        f"x{PRIOR_RANGE_FACTOR:g})",
     )
     return replace(state, batches=batches, fit=fit, likelihood=lik, refits=state.refits + 1)
 
@@ -135,7 +149,7 @@ def _inside(lik: SpectralLikelihood, a: float, margin: float = 1.0) -> bool:
     return lo * margin <= a <= hi / margin
 
 
-def _new_likelihood(state: LearnerState, data: Grouped, centre: float) -> SpectralLikelihood:
+def _new_likelihood(state: LearnerState, data: Grouped, centre: float) -> SpectralLikelihood | None:
     w = state.opts.window
     lo_b, hi_b = state.bounds.range
     window = (max(lo_b, centre / w), min(hi_b, centre * w))
@@ -200,7 +214,8 @@ def learning_flight(
     """
     p = problem.platform
     post = problem.prior
-    post_all = post.condition(problem.lattice.readings) if problem.lattice else post
+    mi = planner.criterion == "mi" and problem.lattice is not None
+    post_all = post.condition(problem.lattice.readings) if mi and problem.lattice else post
     here = np.array(p.start, dtype=float)
     times, points, ranges = [0.0], [here], [post.model.range]
     taken: list[Readings] = []
@@ -211,7 +226,7 @@ def learning_flight(
         step = min(p.decision_period_s, p.budget_s - t)
         cand = planner.candidates(problem, here, p.speed * step)
         probe = _probe(problem, cand)
-        if planner.criterion == "mi" and problem.lattice is not None:
+        if mi and problem.lattice is not None:
             gain = mi_gain(post, post_all, probe, problem.lattice)
         else:
             gain = entropy_gain(post, probe)
@@ -224,11 +239,11 @@ def learning_flight(
             learned = len(taken)
             post = make_prior(fitted_model(learner, noise_var), learner.fit.mean)
             post = post.condition(Readings.concat(taken))
-            post_all = post.condition(problem.lattice.readings) if problem.lattice else post
+            post_all = post.condition(problem.lattice.readings) if mi and problem.lattice else post
             next_fit += period_s
         else:
             post = post.condition(flown)
-            if planner.criterion == "mi":
+            if mi:
                 post_all = post_all.condition(flown)
         here = nxt
         times.append(t)
