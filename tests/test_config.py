@@ -91,6 +91,7 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("platform", "decision_period_s"): [0.0, -1.0],  # > 0
     ("planner", "candidates"): [0, -16],  # >= 1
     ("planner", "rings"): [0],  # >= 1
+    ("planner", "learn_period_s"): [0.0, -10.0],  # > 0
     ("static", "count"): [-1],  # >= 0
     ("static", "height"): [0.0, -1.8],  # > 0
     ("static", "candidate_spacing"): [0.0, -0.2],  # > 0
@@ -103,7 +104,7 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("study", "seed"): [-1],  # >= 0
 }
 # Keys any value of the right type suits, and keys whose range is a cross-key rule.
-NO_RULE = {("field", "mean"), ("field", "estimate_mean")}
+NO_RULE = {("field", "mean"), ("field", "estimate_mean"), ("planner", "learn")}
 CROSS_KEY = {("area", "flight_region"), ("platform", "start")}
 
 NAN, INF = math.nan, math.inf  # TOML `nan` and `inf`: not finite, so no valid number

@@ -271,7 +271,7 @@ class _Spectral:
         )
         if fb is None:
             raise ValueError(
-                f"{self.name}: no spectral basis within {self.opts.tolerance:g} of the sill "
+                f"no spectral basis within {self.opts.tolerance:g} of the sill "
                 f"in {self.opts.max_modes} modes for ranges {window[0]:.3g}-{window[1]:.3g} m"
             )
         lik = SpectralLikelihood(self.name, self.problem.data, fb, self.opts.mean)
@@ -329,7 +329,7 @@ def _fit_once(
                 best = (x, value)
         evaluations = engine.evaluations
         if best is None:
-            raise ValueError("; ".join(skipped))
+            raise ValueError("; ".join(dict.fromkeys(skipped)))
         # the final basis must serve the optimum: its window is centred on it
         final, _ = engine.objective(math.exp(float(best[0][1])))
         lik = final

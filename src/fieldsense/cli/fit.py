@@ -174,7 +174,8 @@ def notes(best: ModelFit, noise_std: float) -> list[str]:
             f"[{lo:.3g}, {hi:.3g}] m reaches a search bound); the written range is the "
             f"maximum a posteriori under the weakly-informative prior {best.prior}"
         )
-    if best.white < noise_std**2:
+    se = float(best.se[2]) if math.isfinite(float(best.se[2])) else 0.0
+    if best.white * math.exp(2.0 * se) < noise_std**2:  # below by more than 2 standard errors
         out.append(
             f"note: the white variance {best.white:.3g} degC^2 is below [sensor] noise_std^2 "
             f"= {noise_std**2:.3g} degC^2: nugget 0, and the readings suggest noise_std "
