@@ -9,6 +9,7 @@ the true one must move toward the truth.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -18,7 +19,9 @@ from fieldsense.calibration.likelihood import SpectralLikelihood, fit_basis, gro
 from fieldsense.calibration.online import learning_flight, start
 from fieldsense.config import Config, from_mapping
 from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import (
     area_from_config,
     make_prior,
@@ -76,9 +79,13 @@ def test_spectral_sums_add_over_batches() -> None:
     assert parts.grad == pytest.approx(whole.grad, rel=1e-9)
 
 
-def _prior_of(cfg: Config):  # type: ignore[no-untyped-def]
+def _prior_of(cfg: Config) -> Callable[[CovarianceModel, float], Posterior]:
     lower, upper = planning_extent(cfg)
-    return lambda model, mean: make_prior(model, lower, upper, mean=mean, estimate_mean=True)
+
+    def prior(model: CovarianceModel, mean: float) -> Posterior:
+        return make_prior(model, lower, upper, mean=mean, estimate_mean=True)
+
+    return prior
 
 
 def test_without_learning_the_flight_is_the_greedy_plan() -> None:

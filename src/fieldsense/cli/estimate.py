@@ -151,7 +151,8 @@ def estimate_from_files(
         calib = calibration(est.mean, est.std, truth_values, cfg.field.nugget)
     if score is not None and calib is not None:
         attrs["rmse_degC"] = score
-        attrs["crps_degC"] = calib.crps
+        if np.isfinite(calib.crps):
+            attrs["crps_degC"] = calib.crps
         for p, c in calib.coverage.items():
             attrs[f"coverage_{100 * p:.0f}"] = c
     write_fields(out, area, variables, attrs=attrs)

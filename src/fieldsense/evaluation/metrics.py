@@ -40,7 +40,7 @@ class Calibration:
         ``{p: fraction of known truth cells inside mean +- z_p std}`` for ``p`` in
         :data:`LEVELS`.
     crps
-        Mean CRPS over the known cells (degC).
+        Mean CRPS over the known cells (degC); NaN when ``scoringrules`` is not installed.
     cells
         Number of known cells scored.
     """
@@ -54,9 +54,12 @@ class Calibration:
         cover = ", ".join(
             f"{100 * p:.0f} % interval holds {100 * c:.1f} %" for p, c in self.coverage.items()
         )
-        return (
-            f"calibration over {self.cells} cells: {cover} of the truth; CRPS {self.crps:.3f} degC"
+        crps = (
+            f"CRPS {self.crps:.3f} degC"
+            if np.isfinite(self.crps)
+            else "CRPS not computed: install scoringrules (pip install 'fieldsense[scores]')"
         )
+        return f"calibration over {self.cells} cells: {cover} of the truth; {crps}"
 
 
 def calibration(mean: Array, std: Array, truth: Array, nugget: float = 0.0) -> Calibration:
@@ -65,11 +68,13 @@ def calibration(mean: Array, std: Array, truth: Array, nugget: float = 0.0) -> C
     ``nugget`` (degC^2) is the model's white variance of a cell, which the posterior std of
     the smooth field leaves out and a measured truth contains. NaN truth cells are left out.
     """
-    import scoringrules
-
     known = np.isfinite(truth)
     m, t = mean[known], truth[known]
     s = np.sqrt(std[known] ** 2 + nugget)
     coverage = {p: float(np.mean(np.abs(t - m) <= _Z[p] * s)) for p in LEVELS}
+    try:
+        import scoringrules
+    except ImportError:  # the optional 'scores' extra; the line says so
+        return Calibration(coverage, float("nan"), int(known.sum()))
     crps = np.asarray(scoringrules.crps_normal(t, m, np.maximum(s, 1e-300)), dtype=np.float64)
     return Calibration(coverage, float(np.mean(crps)), int(known.sum()))
