@@ -103,6 +103,9 @@ def run(args: argparse.Namespace) -> int:
         tmp.write_text(text, encoding="utf-8")
     for note in notes(best, cfg.sensor.noise_std):
         print(note)
+    close = [f.model for f in fits if f is not best and f.bic - best.bic < 2.0]
+    if close:  # Kass & Raftery (1995): a BIC difference below 2 is not worth more than a mention
+        print(f"note: BIC does not tell {best.model} from {', '.join(close)} (difference < 2)")
     print(f"best model by BIC: {best.model}; wrote {args.out}")
     return 0
 
