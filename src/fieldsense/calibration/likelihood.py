@@ -50,7 +50,7 @@ import numpy as np
 from scipy import linalg
 
 from fieldsense._typing import Array
-from fieldsense.gp.covariance import CovarianceModel, make_model
+from fieldsense.gp.covariance import make_model
 from fieldsense.gp.spectral import SpectralBasis
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -459,8 +459,3 @@ class SpectralLikelihood:
             ]
         )
         return _finish(d.n, quad, logdet, grad, mean, mean_se)
-
-
-def model_with(name: str, x: Array, nugget: float = 0.0) -> CovarianceModel:
-    """The covariance model at log parameters ``x`` (nugget given separately)."""
-    return make_model(name, float(math.exp(x[0])), float(math.exp(x[1])), nugget)
