@@ -16,7 +16,7 @@ import pytest
 
 from fieldsense.calibration.fit import FitOptions, default_bounds
 from fieldsense.calibration.likelihood import SpectralLikelihood, fit_basis, group_repeats
-from fieldsense.calibration.online import learning_flight, start
+from fieldsense.calibration.online import start
 from fieldsense.config import Config, from_mapping
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import CovarianceModel
@@ -33,6 +33,7 @@ from fieldsense.planning.mission import problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.sensing.readings import Readings, observe, simulate
 from fieldsense.sensing.sensors import InfraredSensor
+from fieldsense.study.learning import learning_flight
 
 TINY = from_mapping(
     tomllib.loads(

@@ -9,15 +9,14 @@ wanders off to a few centimetres would make the next plan worse, not better). Wi
 solver the readings' sums in the current basis are kept and only the new readings'
 features computed (:class:`~fieldsense.calibration.likelihood.SpectralSums`), so a refit
 costs the optimisation alone while the range stays inside the basis' window; leaving it
-rebuilds the basis over every reading. The greedy planners then continue from the
-posterior of the new model given every reading (:func:`learning_flight`): with fixed
-statistics the plan depends on the poses only, with learned ones on the values read.
+rebuilds the basis over every reading. The flight that replans with each new model is
+:func:`fieldsense.study.learning.learning_flight` (this layer does not import the
+planners).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -35,12 +34,7 @@ from fieldsense.calibration.fit import (
     refit,
 )
 from fieldsense.calibration.likelihood import Grouped, SpectralLikelihood, fit_basis, group_repeats
-from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import CovarianceModel, make_model
-from fieldsense.gp.posterior import Posterior
-from fieldsense.planning.information import best, entropy_gain, mi_gain
-from fieldsense.planning.planners.base import Problem as PlanProblem
-from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
 
@@ -167,96 +161,3 @@ def fitted_model(state: LearnerState, noise_var: float) -> CovarianceModel:
     """The current estimate as a covariance model (nugget = white - noise variance, >= 0)."""
     f = state.fit
     return make_model(f.model, f.sill, f.range, max(f.white - noise_var, 0.0))
-
-
-@dataclass(frozen=True)
-class LearningTrace:
-    """A flight with online learning.
-
-    Attributes
-    ----------
-    times
-        ``(T,)`` decision times (s), the first 0.
-    path
-        ``(T, 2)`` positions (m).
-    ranges
-        ``(T,)`` range (m) in use after each decision.
-    readings
-        Every reading taken, with values.
-    posterior
-        The final posterior (of the last model, given every reading).
-    """
-
-    times: Array
-    path: Array
-    ranges: Array
-    readings: Readings
-    posterior: Posterior
-
-
-def learning_flight(
-    problem: PlanProblem,
-    planner: GreedyPlanner,
-    read: Callable[[Readings], Readings],
-    make_prior: Callable[[CovarianceModel, float], Posterior],
-    learner: LearnerState | None,
-    period_s: float,
-    noise_var: float,
-    on_decision: Callable[[float, Posterior], None] | None = None,
-) -> LearningTrace:
-    """Fly the greedy planner, reading values with ``read``, refitting every ``period_s``.
-
-    ``make_prior(model, mean)`` builds the prior of a model (the static nodes' readings are
-    passed to ``read`` first when the problem's prior has them: here the prior is built
-    from scratch, so static readings belong in the first batch the caller reads). Without
-    ``learner`` the statistics stay those of ``problem.prior`` (the known- or fixed-model
-    flights the study compares with). ``on_decision(t, posterior)`` sees each posterior.
-    """
-    p = problem.platform
-    post = problem.prior
-    mi = planner.criterion == "mi" and problem.lattice is not None
-    post_all = post.condition(problem.lattice.readings) if mi and problem.lattice else post
-    here = np.array(p.start, dtype=float)
-    times, points, ranges = [0.0], [here], [post.model.range]
-    taken: list[Readings] = []
-    t, next_fit, learned = 0.0, period_s, 0
-    if on_decision is not None:
-        on_decision(0.0, post)
-    while t < p.budget_s - 1e-9:
-        step = min(p.decision_period_s, p.budget_s - t)
-        cand = planner.candidates(problem, here, p.speed * step)
-        probe = _probe(problem, cand)
-        if mi and problem.lattice is not None:
-            gain = mi_gain(post, post_all, probe, problem.lattice)
-        else:
-            gain = entropy_gain(post, probe)
-        nxt = cand[best(gain)]
-        flown = read(_segment_readings(problem, here, nxt, t, step))
-        taken.append(flown)
-        t += step
-        if learner is not None and t >= next_fit - 1e-9:
-            learner = learn(learner, Readings.concat(taken[learned:]))
-            learned = len(taken)
-            post = make_prior(fitted_model(learner, noise_var), learner.fit.mean)
-            post = post.condition(Readings.concat(taken))
-            post_all = post.condition(problem.lattice.readings) if mi and problem.lattice else post
-            next_fit += period_s
-        else:
-            post = post.condition(flown)
-            if mi:
-                post_all = post_all.condition(flown)
-        here = nxt
-        times.append(t)
-        points.append(nxt)
-        ranges.append(post.model.range)
-        if on_decision is not None:
-            on_decision(t, post)
-    return LearningTrace(
-        np.array(times), np.array(points), np.array(ranges), Readings.concat(taken), post
-    )
-
-
-def _probe(problem: PlanProblem, cand: Array) -> Readings:
-    from fieldsense.sensing.readings import observe
-
-    return observe(problem.sensor, Poses.nadir(cand, problem.platform.height))

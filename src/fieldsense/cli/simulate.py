@@ -96,6 +96,7 @@ def _learning(cfg: Any, out: Path, runs: int, quiet: bool) -> int:
     """``[planner] learn = true``: the learned-statistics study (fieldsense.study.learning)."""
     import numpy as np
 
+    from fieldsense.evaluation.metrics import calibration
     from fieldsense.io.tables import atomic_path
     from fieldsense.study.learning import cases, learning_figure, learning_study, summary_lines
     from fieldsense.study.runner import print_progress
@@ -108,7 +109,12 @@ def _learning(cfg: Any, out: Path, runs: int, quiet: bool) -> int:
     tic = time.perf_counter()
     res = learning_study(cfg, runs, None if quiet else print_progress())
     out.mkdir(parents=True, exist_ok=True)
-    lines = summary_lines(res)
+    cov95, crps = {}, {}
+    for key, maps in res.finals.items():
+        scores = [calibration(m, s, t, n) for (m, s, n), t in zip(maps, res.truths, strict=True)]
+        cov95[key] = np.array([c.coverage[0.95] for c in scores])
+        crps[key] = np.array([c.crps for c in scores])
+    lines = summary_lines(res, cov95, crps)
     with atomic_path(out / "learning.txt") as tmp:
         tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
     with atomic_path(out / "learning.npz") as tmp, tmp.open("wb") as fh:
