@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ import pytest
 from fieldsense.calibration.fit import FitOptions, default_bounds
 from fieldsense.calibration.likelihood import SpectralLikelihood, fit_basis, group_repeats
 from fieldsense.calibration.online import start
+from fieldsense.cli.main import main
 from fieldsense.config import Config, from_mapping
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import CovarianceModel
@@ -134,3 +136,27 @@ def test_learning_from_twice_the_range_moves_toward_the_truth() -> None:
     assert abs(np.log(trace.ranges[-1] / 0.4)) < abs(np.log(2.0))
     steps = np.linalg.norm(np.diff(trace.path, axis=0), axis=1)
     assert np.all(steps <= TINY.platform.speed * TINY.platform.decision_period_s + 1e-9)
+
+
+def test_simulate_with_learn_runs_the_learned_statistics_study(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "c.toml"
+    text = "\n".join(
+        [
+            "[area]\nsize = [2.0, 2.0]\nresolution = 0.1",
+            "flight_region = [[0.2, 0.2], [1.8, 1.8]]",
+            "[field]\nrange = 0.4\nsill = 4.0\n[sensor]\nrate_hz = 5.0",
+            "[platform]\nstart = [1.0, 1.0]\nbudget_s = 4.0",
+            "[planner]\nlearn = true\nlearn_period_s = 2.0",
+            '[study]\nruns = 1\nplanners = ["entropy"]\n',
+        ]
+    )
+    cfg.write_text(text, encoding="utf-8")
+    out = tmp_path / "study"
+    assert main(["simulate", str(cfg), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    for label in ("known", "fixed x0.5", "fixed x2", "learned from x0.5", "learned from x2"):
+        assert f" {label} " in printed
+    assert (out / "learning.png").stat().st_size > 0
+    assert "95 % interval holds" in (out / "learning.txt").read_text(encoding="utf-8")
