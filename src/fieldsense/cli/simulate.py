@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
+    if cfg.planner.learn:
+        return _learning(cfg, out, runs, args.quiet)
     tic = time.perf_counter()
     try:
         store = run_tasks(
@@ -136,5 +138,44 @@ def _testbed(args: argparse.Namespace, cfg: Config) -> int:
         f"{out / 'summary.csv'}, gaps.csv, results.nc, logs/ and {len(figures)} figures"
     )
     for line in lines(res):
+        print(line)
+    return 0
+
+
+def _learning(cfg: Any, out: Path, runs: int, quiet: bool) -> int:
+    """``[planner] learn = true``: the learned-statistics study (fieldsense.study.learning)."""
+    import numpy as np
+
+    from fieldsense.evaluation.metrics import calibration
+    from fieldsense.io.tables import atomic_path
+    from fieldsense.study.learning import cases, learning_figure, learning_study, summary_lines
+    from fieldsense.study.runner import print_progress
+    from fieldsense.viz import save
+
+    print(
+        f"learning study: {runs} runs x {len(cases())} flights per greedy planner (known "
+        f"statistics, fixed wrong ranges, learned every {cfg.planner.learn_period_s:g} s); "
+        "one process"
+    )
+    tic = time.perf_counter()
+    res = learning_study(cfg, runs, None if quiet else print_progress())
+    out.mkdir(parents=True, exist_ok=True)
+    cov95, crps = {}, {}
+    for key, maps in res.finals.items():
+        scores = [calibration(m, s, t, n) for (m, s, n), t in zip(maps, res.truths, strict=True)]
+        cov95[key] = np.array([c.coverage[0.95] for c in scores])
+        crps[key] = np.array([c.crps for c in scores])
+    lines = summary_lines(res, cov95, crps)
+    with atomic_path(out / "learning.txt") as tmp:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with atomic_path(out / "learning.npz") as tmp, tmp.open("wb") as fh:
+        arrays: dict[str, Any] = {f"rmse {p} {c}": v for (p, c), v in res.rmse.items()}
+        np.savez(fh, **{"times": res.times, **arrays})
+    save(learning_figure(res), out / "learning.png", dpi=110)
+    print(
+        f"{runs} runs in {time.perf_counter() - tic:.0f} s; wrote {out / 'learning.txt'}, "
+        "learning.npz and learning.png"
+    )
+    for line in lines:
         print(line)
     return 0
