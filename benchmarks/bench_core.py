@@ -148,7 +148,7 @@ def bench_outdoor() -> None:
     walk = np.cumsum(rng.normal(0.0, 5.0 / 31, (n, 2)), axis=0)
     xy = 100.0 + 90.0 * np.tanh(walk / 90.0)
     readings = observe(sensor, Poses.nadir(xy, 30.0), rng.normal(30.0, 6.0, n))
-    post = make_prior(model, [-5.0, -5.0], [205.0, 205.0], mean=30.0, estimate_mean=True)
+    post = make_prior(model, [-5.0, -5.0], [205.0, 205.0], mean=30.0, mean_std=math.inf)
     for s in range(0, n, 2000):
         post = post.condition(readings[s : s + 2000])
     t1 = time.perf_counter()

@@ -32,7 +32,7 @@ DESIGN_DEFAULTS: dict[str, dict[str, Any]] = {
     "area": {
         "size": [4.0, 4.0],
         "resolution": 0.05,
-        "flight_region": [[0.5, 0.5], [3.5, 3.5]],
+        "flight_region": [[0.0, 0.0], [4.0, 4.0]],
     },
     "field": {
         "model": "gaussian",
@@ -40,7 +40,7 @@ DESIGN_DEFAULTS: dict[str, dict[str, Any]] = {
         "range": 0.646,
         "nugget": 0.0,
         "mean": 30.0,
-        "estimate_mean": True,
+        "mean_std": 0.0,
     },
     "sensor": {
         "kind": "infrared",
@@ -69,6 +69,8 @@ TABLES: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields
 KEYS: list[tuple[str, str]] = [
     (table, f.name) for table, cls in TABLES.items() for f in dataclasses.fields(cls)
 ]
+
+NAN_STD = math.nan  # TOML `nan`: no std
 
 # Values outside each key's documented rule (the `rule` string of the key in
 # fieldsense.config, as printed by `fieldsense config`); one or more per ruled key.
@@ -101,10 +103,12 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("study", "planners"): [[], ["grid", "astar"], ["mi", "mi"]],  # non-empty, known, distinct
     ("study", "static_counts"): [[], [0, -1]],  # non-empty, each >= 0
     ("study", "seed"): [-1],  # >= 0
+    ("field", "mean_std"): [-1.0, NAN_STD],  # >= 0, or inf
+    ("study", "layouts"): [0, -1],  # >= 1
 }
 # Keys any value of the right type suits, and keys whose range is a cross-key rule.
-NO_RULE = {("field", "mean"), ("field", "estimate_mean")}
-CROSS_KEY = {("area", "flight_region"), ("platform", "start")}
+NO_RULE = {("field", "mean")}
+CROSS_KEY = {("area", "flight_region"), ("platform", "start"), ("study", "score_region")}
 
 NAN, INF = math.nan, math.inf  # TOML `nan` and `inf`: not finite, so no valid number
 
@@ -174,6 +178,7 @@ BAD_VALUES = [
     pytest.param(table, key, value, id=f"{table}.{key}-type-{toml_literal(value)}")
     for table, key in KEYS
     for value in wrong_types(default_value(table, key))
+    if not (key == "mean_std" and value == INF)  # inf is its GLS value (DESIGN section 3)
 ] + [
     pytest.param(table, key, value, id=f"{table}.{key}-range-{toml_literal(value)}")
     for (table, key), values in OUT_OF_RANGE.items()
@@ -182,6 +187,21 @@ BAD_VALUES = [
 
 
 # --- defaults and rendering ------------------------------------------------------------
+
+
+def test_estimate_mean_is_an_alias_of_mean_std() -> None:
+    """DESIGN section 3: mean_std = inf is GLS (the old estimate_mean = true), 0 the known
+    mean; both names at once are refused."""
+    assert parse_one("field", "estimate_mean", True).field.mean_std == INF
+    assert parse_one("field", "estimate_mean", False).field.mean_std == 0.0
+    assert parse_one("field", "mean_std", INF).field.estimate_mean
+    assert Config().with_values(field={"estimate_mean": True}).field.mean_std == INF
+    with pytest.raises(ConfigError) as exc:
+        from_mapping({"field": {"estimate_mean": True, "mean_std": 1.0}})
+    assert_one_line_naming(exc, "[field]", "mean_std", "estimate_mean")
+    with pytest.raises(ConfigError) as exc:
+        parse_one("field", "estimate_mean", 1)
+    assert_one_line_naming(exc, "[field].estimate_mean")
 
 
 def test_every_design_key_has_the_design_default() -> None:
@@ -326,8 +346,12 @@ def test_unknown_table_and_key_are_refused_naming_them() -> None:
         # a smaller area leaves the default region (to 3.5 m) outside
         ("[area]\nsize = [2.0, 2.0]\nresolution = 0.1", "[area].flight_region"),
         # start outside the default region [0.5, 3.5]^2 but inside the area
-        ("[platform]\nstart = [0.2, 2.0]", "[platform].start"),
-        ("[platform]\nstart = [2.0, 3.6]", "[platform].start"),
+        ("[area]\nflight_region = [[0.5, 0.5], [3.5, 3.5]]\n[platform]\nstart = [0.2, 2.0]", "[platform].start"),
+        ("[study]\nscore_region = [[0.0, 0.0], [4.5, 4.0]]", "[study].score_region"),
+        ("[study]\nscore_region = [[1.0, 0.0], [1.0, 4.0]]", "[study].score_region"),
+        ("[study]\nscore_region = [[0.0, 0.0]]", "[study].score_region"),
+        ("[study]\nruns = 4\nlayouts = 5", "[study].layouts"),
+        ("[platform]\nstart = [2.0, 4.1]", "[platform].start"),
         # 4 m / 0.3 m = 13.33 cells; 4 m / 4 m = 1 cell (at least 2 needed)
         ("[area]\nresolution = 0.3", "[area].resolution"),
         ("[area]\nresolution = 4.0\nflight_region = [[0.0, 0.0], [4.0, 4.0]]", "[area].resolution"),
@@ -442,7 +466,7 @@ def test_with_values_refuses_like_a_file(table: str, key: str, value: Any) -> No
 
 def test_with_values_applies_cross_key_rules() -> None:
     with pytest.raises(ConfigError) as exc:
-        Config().with_values(platform={"start": [0.2, 2.0]})  # outside the default region
+        Config().with_values(platform={"start": [4.2, 2.0]})  # outside the default region
     assert_one_line_naming(exc, "[platform].start")
     with pytest.raises(ConfigError) as exc:
         Config().with_values(area={"resolution": 0.3})  # 4 m / 0.3 m is not whole

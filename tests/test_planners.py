@@ -122,3 +122,43 @@ def test_candidates_on_rings_stay_inside_the_region() -> None:
     np.testing.assert_allclose(np.sort(np.unique(radii.round(12))), [0.15, 0.3])
     assert np.all(area_from_config(cfg).contains(cand, region=True))
     assert len(cand) < 16  # the western candidates were dropped
+
+
+@pytest.mark.parametrize(
+    ("flight", "score"),
+    [
+        (((0.0, 0.0), (4.0, 4.0)), ()),  # the paper's arena: flight region = scored area
+        (((0.5, 0.5), (3.5, 3.5)), ()),  # a narrower flight region: lines clamped onto it
+        (((0.0, 0.0), (4.0, 4.0)), ((1.0, 0.5), (3.0, 3.5))),  # a scored sub-region
+    ],
+)
+@pytest.mark.parametrize("budget_s", [60.0, 120.0, 480.0])
+def test_grid_lattice_covers_the_scored_region_clamped_into_the_flight_region(
+    flight: tuple[tuple[float, float], tuple[float, float]],
+    score: tuple[tuple[float, float], ...],
+    budget_s: float,
+) -> None:
+    """DESIGN section 7: the grid's outermost lines lie within half a line spacing of every
+    edge of the scored region (exactly half a spacing: the lines are its cell centres),
+    except where that edge lies outside the flight region: there they are on the flight
+    region's edge. Every turning point lies inside the flight region."""
+    cfg = Config().with_values(
+        area={"flight_region": [list(c) for c in flight]},
+        platform={"budget_s": budget_s, "start": [2.0, 2.0]},
+        study={"score_region": [list(c) for c in score], "runs": 1},
+    )
+    prob = problem(cfg, prior_from_config(cfg))
+    pts = GridPlanner().plan(prob).path[1:, :2]  # the start is not a lattice point
+    slo, shi = prob.score_bounds()
+    flo, fhi = (np.array(c) for c in flight)
+    assert np.all(pts >= flo - 1e-12) and np.all(pts <= fhi + 1e-12)
+    for axis in (0, 1):
+        lines = np.unique(pts[:, axis].round(9))
+        assert len(lines) >= 2
+        spacing = (shi[axis] - slo[axis]) / len(lines)  # the unclamped line spacing
+        for edge, outer in ((slo[axis], lines[0]), (shi[axis], lines[-1])):
+            clamped = float(np.clip(edge, flo[axis], fhi[axis]))
+            if abs(clamped - edge) > 1e-12 and abs(outer - edge) > spacing / 2 + 1e-9:
+                assert outer == pytest.approx(clamped, abs=1e-9)  # on the flight edge
+            else:
+                assert abs(outer - edge) <= spacing / 2 + 1e-9

@@ -145,13 +145,45 @@ def test_estimated_mean_is_generalised_least_squares() -> None:
     lml = -0.5 * (r @ Ci @ r + np.linalg.slogdet(C)[1] + len(v) * math.log(2 * math.pi))
     for method in ("dense", "spectral"):
         post = make_prior(
-            MODEL, LOWER, UPPER, mean=0.0, estimate_mean=True, method=method
+            MODEL, LOWER, UPPER, mean=0.0, mean_std=math.inf, method=method
         ).condition(readings)
         est = post.predict(AREA)
         tol = 1e-8 if method == "dense" else 1e-4  # spectral: see test_spectral_matches_dense
         assert est.level == pytest.approx(mu, rel=tol)
         np.testing.assert_allclose(est.mean.ravel(), mean, rtol=tol)
         np.testing.assert_allclose(est.std.ravel(), np.sqrt(var), rtol=tol)
+        assert post.log_marginal_likelihood() == pytest.approx(lml, rel=tol)
+
+
+@pytest.mark.parametrize("tau", [0.0, 3.0])
+def test_mean_prior_is_the_kernel_plus_its_variance(tau: float) -> None:
+    """Oracle: a constant mean ~ N(mu_0, tau^2) integrated out is the zero-mean-offset GP
+    with kernel K + tau^2 (Rasmussen & Williams 2006, Sec. 2.7), evaluated from the
+    definition: mean = mu_0 + k~'C~^-1 (v - mu_0), var = K0 + tau^2 - k~'C~^-1 k~, and
+    log p(v) = log N(v; mu_0, C~). tau = 0 is the known mean (the paper's Eq. 4)."""
+    rng = np.random.default_rng(14)
+    xy, readings = _point_readings(rng, 40)
+    v, mu0 = readings.values - 30.0 + 27.0, 27.0
+    readings = readings.with_values(v)
+    C = MODEL.matrix(xy) + tau**2 + NOISE**2 * np.eye(len(v))
+    Ci = np.linalg.inv(C)
+    k = MODEL.matrix(xy, AREA.cells) + tau**2
+    mean = mu0 + k.T @ Ci @ (v - mu0)
+    var = 36.0 + tau**2 - np.sum(k * (Ci @ k), axis=0)
+    r = v - mu0
+    lml = -0.5 * (r @ Ci @ r + np.linalg.slogdet(C)[1] + len(v) * math.log(2 * math.pi))
+    one = np.ones(len(v))
+    C0i = np.linalg.inv(C - tau**2)
+    level_std = 0.0 if tau == 0 else 1 / math.sqrt(one @ C0i @ one + tau**-2)
+    for method in ("dense", "spectral"):
+        post = make_prior(MODEL, LOWER, UPPER, mean=mu0, mean_std=tau, method=method).condition(
+            readings
+        )
+        est = post.predict(AREA)
+        tol = 1e-8 if method == "dense" else 1e-4  # spectral: see test_spectral_matches_dense
+        np.testing.assert_allclose(est.mean.ravel(), mean, rtol=tol)
+        np.testing.assert_allclose(est.std.ravel(), np.sqrt(var), rtol=tol)
+        assert est.level_std == pytest.approx(level_std, rel=tol)
         assert post.log_marginal_likelihood() == pytest.approx(lml, rel=tol)
 
 
@@ -221,7 +253,7 @@ def test_posterior_z_scores_are_standard_normal() -> None:
     rng = np.random.default_rng(8)
     sampler = GridSampler.build(MODEL, AREA)
     readings = _ir_readings(np.random.default_rng(9), 25, values=False)
-    post0 = make_prior(MODEL, LOWER, UPPER, mean=30.0, estimate_mean=True, method="spectral")
+    post0 = make_prior(MODEL, LOWER, UPPER, mean=30.0, mean_std=math.inf, method="spectral")
     cells = np.array([22, 55, 88, 137, 171])
     z = []
     for field in sampler.sample(rng, 400, mean=30.0):
@@ -249,7 +281,7 @@ def test_large_batches_in_information_form_equal_small_ones() -> None:
     reading, log-likelihood included (to 1e-9 relative)."""
     rng = np.random.default_rng(11)
     readings = _ir_readings(rng, 400)
-    prior = make_prior(MODEL, LOWER, UPPER, mean=30.0, estimate_mean=True, method="spectral")
+    prior = make_prior(MODEL, LOWER, UPPER, mean=30.0, mean_std=math.inf, method="spectral")
     assert len(readings) > prior.basis.size // 4  # type: ignore[attr-defined]
     big = prior.condition(readings)
     small = prior
@@ -299,7 +331,7 @@ def test_mean_map_and_mean_variance_equal_the_full_prediction(method: str) -> No
     """`predict_mean` and `mean_variance` (the spectral one through the basis' Gram matrix)
     equal the mean map and the average of std^2 of `predict`, over all cells and a mask."""
     rng = np.random.default_rng(13)
-    post = make_prior(MODEL, LOWER, UPPER, mean=30.0, estimate_mean=True, method=method).condition(
+    post = make_prior(MODEL, LOWER, UPPER, mean=30.0, mean_std=math.inf, method=method).condition(
         _ir_readings(rng, 30)
     )
     est = post.predict(AREA)

@@ -55,7 +55,10 @@ class AreaConfig:
         0.05, "m", "grid spacing (cell centres at resolution/2, ...)", "number", "> 0", _positive
     )
     flight_region: tuple[tuple[float, float], tuple[float, float]] = _key(
-        ((0.5, 0.5), (3.5, 3.5)), "m", "min and max corner the mobile node may visit", "box"
+        ((0.0, 0.0), (4.0, 4.0)),
+        "m",
+        "min and max corner the mobile node may visit (the paper's arena: the whole area)",
+        "box",
     )
 
 
@@ -81,7 +84,19 @@ class FieldConfig:
         0.0, "degC^2", "white variance below the footprint scale", "number", ">= 0", _nonnegative
     )
     mean: float = _key(30.0, "degC", "prior mean", "number")
-    estimate_mean: bool = _key(True, "", "false: the mean is known and equal to `mean`", "bool")
+    mean_std: float = _key(
+        0.0,
+        "degC",
+        "prior std of the constant mean: 0 known (the paper's Eq. 4), inf = GLS",
+        "std",
+        ">= 0, or inf",
+        _nonnegative,
+    )
+
+    @property
+    def estimate_mean(self) -> bool:
+        """Whether the constant mean is estimated from the readings (``mean_std > 0``)."""
+        return self.mean_std > 0
 
 
 @dataclass(frozen=True)
@@ -182,6 +197,20 @@ class StudyConfig:
         lambda v: all(x >= 0 for x in v),
     )
     seed: int = _key(0, "", "master seed of the study", "int", ">= 0", lambda v: v >= 0)
+    layouts: int = _key(
+        1,
+        "",
+        "static layouts, one per block of runs (1: the paper's single layout)",
+        "int",
+        ">= 1",
+        lambda v: v >= 1,
+    )
+    score_region: tuple[tuple[float, float], ...] = _key(
+        (),
+        "m",
+        "min and max corner of the cells RMSE is scored on; [] = the whole area",
+        "optbox",
+    )
 
 
 @dataclass(frozen=True)
@@ -208,7 +237,7 @@ class Config:
                     f"config: unknown table [{name}]; known tables: {', '.join(_TABLES)}"
                 )
         merged = {
-            name: {**_table_dict(getattr(self, name)), **dict(values)}
+            name: {**_table_dict(getattr(self, name)), **_resolve_aliases(name, values)}
             for name, values in tables.items()
         }
         return replace(self, **{name: _build(_TABLES[name], name, merged[name]) for name in merged})
@@ -236,6 +265,20 @@ def _check_geometry(cfg: Config) -> None:
                 f"config [area].resolution: must divide size_{name} = {length} m into at least "
                 f"2 cells, got {cfg.area.resolution}"
             )
+    if cfg.study.score_region:
+        (a0, b0), (a1, b1) = cfg.study.score_region
+        res = cfg.area.resolution
+        if not (0 <= a0 < a1 <= sx and 0 <= b0 < b1 <= sy) or min(a1 - a0, b1 - b0) < res:
+            raise ConfigError(
+                f"config [study].score_region: must be [] or [[xmin, ymin], [xmax, ymax]] with "
+                f"0 <= min < max <= size and sides >= [area].resolution (m), got "
+                f"{[list(c) for c in cfg.study.score_region]}"
+            )
+    if cfg.study.layouts > cfg.study.runs:
+        raise ConfigError(
+            f"config [study].layouts: must be at most [study].runs = {cfg.study.runs}, "
+            f"got {cfg.study.layouts}"
+        )
     px, py = cfg.platform.start
     if not (x0 - 1e-9 <= px <= x1 + 1e-9 and y0 - 1e-9 <= py <= y1 + 1e-9):
         raise ConfigError(
@@ -245,9 +288,35 @@ def _check_geometry(cfg: Config) -> None:
 
 T = TypeVar("T")
 
+# Old key names still accepted: (table, old) -> (new, conversion of a checked bool).
+ALIASES: dict[tuple[str, str], tuple[str, Callable[[bool], Any]]] = {
+    ("field", "estimate_mean"): ("mean_std", lambda v: math.inf if v else 0.0),
+}
+
+
+def _resolve_aliases(table: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` with every old key name replaced by the key it stands for."""
+    out = dict(values)
+    for (t, old), (new, convert) in ALIASES.items():
+        if t != table or old not in out:
+            continue
+        value = out.pop(old)
+        if not isinstance(value, bool):
+            raise ConfigError(
+                f"config [{table}].{old}: must be true or false (an alias of {new}: true = inf, "
+                f"false = 0), got {value!r}"
+            )
+        if new in values:
+            raise ConfigError(
+                f"config [{table}]: give {new} or its old name {old}, not both"
+            )
+        out[new] = convert(value)
+    return out
+
 
 def _build(cls: type[T], table: str, values: Mapping[str, Any]) -> T:
     known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
+    values = _resolve_aliases(table, values)
     for key in values:
         if key not in known:
             raise ConfigError(
@@ -275,6 +344,10 @@ def _coerce(name: str, meta: Mapping[str, Any], value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise fail("an integer" + (f" {rule}" if rule else ""))
         out = value
+    elif kind == "std":
+        if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+            raise fail("a number " + rule)
+        out = float(value)
     elif kind == "bool":
         if not isinstance(value, bool):
             raise fail("true or false")
@@ -310,13 +383,15 @@ def _coerce(name: str, meta: Mapping[str, Any], value: Any) -> Any:
         ):
             raise fail("a non-empty list of integers" + (f" {rule}" if rule else ""))
         out = tuple(value)
-    elif kind == "box":
+    elif kind == "optbox" and isinstance(value, list | tuple) and len(value) == 0:
+        out = ()
+    elif kind in ("box", "optbox"):
         corners = value if isinstance(value, list | tuple) and len(value) == 2 else None
         if corners is None or not all(
             isinstance(c, list | tuple) and len(c) == 2 and all(_is_number(v) for v in c)
             for c in corners
         ):
-            raise fail("[[xmin, ymin], [xmax, ymax]]")
+            raise fail(("[] or " if kind == "optbox" else "") + "[[xmin, ymin], [xmax, ymax]]")
         out = tuple(tuple(float(v) for v in c) for c in corners)
     else:  # pragma: no cover - a key declared with an unknown kind is a programming error
         raise AssertionError(kind)

@@ -47,7 +47,7 @@ class Area:
     size: tuple[float, float] = (4.0, 4.0)
     resolution: float = 0.05
     flight_region: tuple[tuple[float, float], tuple[float, float]] = field(
-        default=((0.5, 0.5), (3.5, 3.5))
+        default=((0.0, 0.0), (4.0, 4.0))
     )
 
     @cached_property

@@ -58,12 +58,12 @@ def point_covariance(model: CovarianceModel, xy: Array, b: Footprint) -> Array:
 class DensePosterior(Posterior):
     """Exact posterior; see the module docstring.
 
-    Build the prior with ``DensePosterior(model, mean, estimate_mean)``.
+    Build the prior with ``DensePosterior(model, mean, mean_std)``.
     """
 
     model: CovarianceModel
     mean: float = 0.0
-    estimate_mean: bool = False
+    mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     footprint: Footprint = field(default_factory=lambda: Footprint.concat([]))
     chol: Array = field(default_factory=lambda: np.zeros((0, 0)))
@@ -98,7 +98,7 @@ class DensePosterior(Posterior):
         return DensePosterior(
             self.model,
             self.mean,
-            self.estimate_mean,
+            self.mean_std,
             summary,
             Footprint.concat([self.footprint, fp]),
             chol,

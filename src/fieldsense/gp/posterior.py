@@ -12,18 +12,22 @@ Two solvers implement the same interface:
   whatever ``n``, and separable grid maps. The default for smooth kernels.
 
 Both keep the same sufficient scalars of the readings (:class:`Summary`), from which the
-generalised-least-squares (ordinary kriging) estimate of an unknown constant mean and the
-log marginal likelihood follow exactly, whatever the solver. With ``u = v - mu_0`` and
-``1`` the vector of ones, the posterior with an estimated mean is
+estimate of the constant mean and the log marginal likelihood follow exactly, whatever the
+solver. The constant mean has the Gaussian prior ``N(mu_0, tau^2)`` (``mean_std = tau``,
+DESIGN section 3): ``tau = 0`` is a known mean (the paper's Eq. 4), ``tau = inf`` the
+generalised-least-squares (ordinary kriging) estimate. With ``u = v - mu_0``, ``1`` the
+vector of ones and the mean's posterior precision ``P = 1' C^-1 1 + tau^-2``, the
+posterior is that of the kernel ``K + tau^2`` (the mean integrated out):
 
-    mu_hat = mu_0 + 1' C^-1 u / 1' C^-1 1
+    mu_hat = mu_0 + 1' C^-1 u / P,    Var(mu_hat) = 1 / P
     E[X(p) | v] = mu_hat + k(p)' C^-1 (v - mu_hat 1)                               (4)
-    Var[X(p) | v] = K(0) - k(p)' C^-1 k(p) + (1 - k(p)' C^-1 1)^2 / 1' C^-1 1     (5)
+    Var[X(p) | v] = K(0) - k(p)' C^-1 k(p) + (1 - k(p)' C^-1 1)^2 / P             (5)
 
-with ``C = Cov(v) + sigma_n^2 I`` (Eq. 7 plus noise) and ``k(p) = Cov(v, X(p))`` (Eq. 6).
-The information criteria and the planners use the known-mean covariance (the last term
-dropped): the prior variance of an unknown mean is unbounded and would make every first
-decision infinite; the term only widens the reported ``std``.
+with ``C = Cov(v) + sigma_n^2 I`` (Eq. 7 plus noise) and ``k(p) = Cov(v, X(p))`` (Eq. 6);
+``tau = 0`` drops the last term and keeps ``mu_hat = mu_0``. The information criteria and
+the planners use the known-mean covariance (the last term dropped): the prior variance of
+an unknown mean is unbounded and would make every first decision infinite; the term only
+widens the reported ``std``.
 """
 
 from __future__ import annotations
@@ -103,13 +107,34 @@ def _mask(area: Area, cells: NDArray[np.bool_] | None) -> NDArray[np.bool_]:
     return np.ones(area.shape, dtype=bool) if cells is None else np.asarray(cells, dtype=bool)
 
 
+def mean_precision(oo: float | Array, mean_std: float) -> float | Array:
+    """Posterior precision ``1' C^-1 1 + tau^-2`` (degC^-2) of the constant mean with prior
+    std ``tau = mean_std`` (``inf``: GLS, no prior term); ``tau = 0`` (known) is infinite."""
+    if mean_std == 0:
+        return np.inf * np.ones_like(oo) if isinstance(oo, np.ndarray) else math.inf
+    return oo + (0.0 if math.isinf(mean_std) else mean_std**-2)
+
+
+def mean_shift(u1: Array, oo: float | Array, mean_std: float) -> Array:
+    """``mu_hat - mu_0 = 1' C^-1 u / P`` (degC) of :func:`mean_precision`'s ``P``; zero for a
+    known mean, and for GLS before any reading (``P = 0``: the prior mean is kept)."""
+    prec = np.asarray(mean_precision(oo, mean_std), dtype=float)
+    safe = np.where(np.isfinite(prec) & (prec > 0), prec, 1.0)
+    return np.asarray(np.where(np.isfinite(prec) & (prec > 0), u1 / safe, 0.0), dtype=float)
+
+
 class Posterior(ABC):
     """A GP over the plane conditioned on readings; the solvers implement the primitives."""
 
     model: CovarianceModel
     mean: float
-    estimate_mean: bool
+    mean_std: float
     summary: Summary
+
+    @property
+    def estimate_mean(self) -> bool:
+        """Whether the constant mean is estimated (``mean_std > 0``)."""
+        return self.mean_std > 0
 
     # -- primitives -------------------------------------------------------------------------
     @abstractmethod
@@ -141,12 +166,16 @@ class Posterior(ABC):
         return self.variance(a) + noise_var + self.model.nugget
 
     def level(self) -> tuple[float, float]:
-        """The mean used and its standard error (GLS estimate, or the known mean)."""
+        """The mean used and its standard error (degC): the posterior of the constant mean
+        under its ``N(mean, mean_std^2)`` prior (GLS for ``inf``; the known mean for 0)."""
         s = self.summary
-        if self.estimate_mean and s.n > 0 and s.oo > 0:
-            self._require_values()
-            return self.mean + s.u1 / s.oo, 1.0 / math.sqrt(s.oo)
-        return self.mean, 0.0
+        prec = float(mean_precision(s.oo, self.mean_std))
+        if not math.isfinite(prec) or prec <= 0:
+            return self.mean, 0.0
+        if s.n == 0:
+            return self.mean, 1.0 / math.sqrt(prec)
+        self._require_values()
+        return self.mean + s.u1 / prec, 1.0 / math.sqrt(prec)
 
     def predict(self, area: Area) -> Estimate:
         """Posterior mean and standard deviation maps on ``area``'s grid (Eqs. 4-5)."""
@@ -202,11 +231,19 @@ class Posterior(ABC):
         return Estimate(mean, np.sqrt(np.maximum(var, 0.0)), level, level_std)
 
     def log_marginal_likelihood(self) -> float:
-        """``log p(v)`` of the readings (nats); with an estimated mean, at ``mu_hat``."""
+        """``log p(v)`` of the readings (nats): with the mean's prior integrated out for a
+        finite ``mean_std`` (``log |C + tau^2 1 1'| = log |C| + log(1 + tau^2 1' C^-1 1)``),
+        at ``mu_hat`` for GLS, at the known mean for 0."""
         self._require_values()
         s = self.summary
-        quad = s.uu - (s.u1**2 / s.oo if self.estimate_mean and s.oo > 0 else 0.0)
-        return -0.5 * (quad + s.logdet + s.n * math.log(2 * math.pi))
+        quad, logdet = s.uu, s.logdet
+        tau = self.mean_std
+        if math.isinf(tau) and s.oo > 0:
+            quad -= s.u1**2 / s.oo
+        elif 0 < tau < math.inf:
+            quad -= s.u1**2 / (s.oo + tau**-2)
+            logdet += math.log1p(tau**2 * s.oo)
+        return -0.5 * (quad + logdet + s.n * math.log(2 * math.pi))
 
     def _require_values(self) -> None:
         if not self.summary.has_values:

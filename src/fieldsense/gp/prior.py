@@ -58,14 +58,15 @@ def make_prior(
     upper: ArrayLike,
     *,
     mean: float = 0.0,
-    estimate_mean: bool = False,
+    mean_std: float = 0.0,
     method: str = "auto",
     tolerance: float = 1e-6,
     max_modes: int = 4096,
 ) -> Posterior:
-    """The prior GP over the rectangle ``[lower, upper]`` (m) with the chosen solver."""
+    """The prior GP over the rectangle ``[lower, upper]`` (m) with the chosen solver;
+    ``mean_std`` is the prior std of the constant ``mean`` (degC; 0 known, ``inf`` GLS)."""
     if method == "dense":
-        return DensePosterior(model, mean, estimate_mean)
+        return DensePosterior(model, mean, mean_std)
     basis = SpectralBasis.fit(
         model, np.asarray(lower, float), np.asarray(upper, float), tolerance, max_modes
     )
@@ -76,8 +77,8 @@ def make_prior(
                 f"{model.name} model at tolerance {tolerance}; use 'dense' or 'auto', or raise "
                 f"[solver].tolerance or max_modes"
             )
-        return DensePosterior(model, mean, estimate_mean)
-    return SpectralPosterior.prior(model, basis, mean, estimate_mean)
+        return DensePosterior(model, mean, mean_std)
+    return SpectralPosterior.prior(model, basis, mean, mean_std)
 
 
 def prior_from_config(
@@ -92,7 +93,7 @@ def prior_from_config(
         lower,
         upper,
         mean=f.mean,
-        estimate_mean=f.estimate_mean,
+        mean_std=f.mean_std,
         method=s.method,
         tolerance=s.tolerance,
         max_modes=s.max_modes,

@@ -260,7 +260,7 @@ class SpectralPosterior(Posterior):
     model: CovarianceModel
     basis: SpectralBasis
     mean: float = 0.0
-    estimate_mean: bool = False
+    mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     sigma: Array = field(default_factory=lambda: np.zeros((0, 0)))
     bu: Array = field(default_factory=lambda: np.zeros(0))
@@ -272,12 +272,12 @@ class SpectralPosterior(Posterior):
         model: CovarianceModel,
         basis: SpectralBasis,
         mean: float = 0.0,
-        estimate_mean: bool = False,
+        mean_std: float = 0.0,
     ) -> SpectralPosterior:
         """The unconditioned GP in ``basis``."""
         m = basis.size
         return cls(
-            model, basis, mean, estimate_mean, Summary(), np.eye(m), np.zeros(m), np.zeros(m)
+            model, basis, mean, mean_std, Summary(), np.eye(m), np.zeros(m), np.zeros(m)
         )
 
     def condition(self, readings: Readings) -> SpectralPosterior:

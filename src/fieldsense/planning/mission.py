@@ -64,7 +64,11 @@ def problem(cfg: Config, prior: Posterior) -> Problem:
     area = area_from_config(cfg)
     sensor = sensor_from_config(cfg)
     lattice = make_lattice(area, sensor, cfg.platform.height, cfg.static.candidate_spacing)
-    return Problem(area, cfg.platform, cfg.planner, sensor, prior, cfg.sensor.rate_hz, lattice)
+    box = cfg.study.score_region
+    score = ((box[0][0], box[0][1]), (box[1][0], box[1][1])) if box else None
+    return Problem(
+        area, cfg.platform, cfg.planner, sensor, prior, cfg.sensor.rate_hz, lattice, score
+    )
 
 
 @dataclass(frozen=True)

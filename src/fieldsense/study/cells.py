@@ -31,7 +31,7 @@ from fieldsense._typing import Array
 from fieldsense.config import Config, from_mapping, render
 from fieldsense.geometry.area import Area
 from fieldsense.gp.fields import GridSampler
-from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.posterior import Posterior, mean_shift
 from fieldsense.gp.prior import area_from_config, model_from_config, prior_from_config
 from fieldsense.gp.spectral import Gain, SpectralPosterior
 from fieldsense.planning.mission import make_planner, place_static, problem, static_readings
@@ -213,7 +213,7 @@ def _filtered(
             m = m + gain.K @ e
             u1 = u1 + gain.z1 @ e
             done = int(upto)
-        shift = u1 / cell.oo[t] if cfg.field.estimate_mean and cell.oo[t] > 0 else np.zeros_like(u1)
+        shift = mean_shift(u1, float(cell.oo[t]), cfg.field.mean_std)
         coefs = m - np.outer(cell.m1[t], shift)
         maps = (
             prior.basis.grid_means(coefs, area.x, area.y) + (cfg.field.mean + shift)[:, None, None]

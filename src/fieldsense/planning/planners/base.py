@@ -43,6 +43,9 @@ class Problem:
         Readings per second along the path (Hz).
     lattice
         Candidate readings ``S`` of the MI criterion (``None`` when not needed).
+    score_region
+        ``((x_min, y_min), (x_max, y_max))`` (m): the cells the estimate is scored on
+        (``[study] score_region``); ``None`` is the whole area.
     """
 
     area: Area
@@ -52,6 +55,15 @@ class Problem:
     prior: Posterior
     rate: float
     lattice: Lattice | None = None
+    score_region: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+    def score_bounds(self) -> tuple[Array, Array]:
+        """``(lower, upper)`` corners (m) of the scored region."""
+        if self.score_region is None:
+            return self.area.bounds()
+        return np.array(self.score_region[0], dtype=float), np.array(
+            self.score_region[1], dtype=float
+        )
 
 
 @dataclass(frozen=True)

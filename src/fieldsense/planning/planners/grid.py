@@ -1,12 +1,16 @@
 """The fixed-grid planner (DESIGN section 7): a boustrophedon over an even lattice.
 
-The flight region ``W x H`` is divided into ``n_x x n_y`` equal cells and the lattice is
-their centres; the path enters at the lattice corner nearest the start, sweeps the rows (or
-the columns, whichever is shorter) back and forth at the maximum speed, and ends at the last
-lattice point. Among the lattices whose path fits the budget, the one with the most points
-is flown; ties go to the most nearly square cells, then to rows along x. Readings are taken
-along the whole path, transit included, at the sensor rate; a path shorter than the budget
-ends early.
+The lattice spreads the samples evenly over the *scored* region (the cells RMSE is computed
+on, ``[study] score_region``, by default the whole area): ``n`` sweep lines at the cell
+centres of that region, i.e. half a line spacing inside each of its edges, and
+``round(n x line length / region width)`` points per line so that the cells are nearly
+square. Lines (and line ends) that would fall outside the flight region are clamped onto
+its edge, and the lines between are then spread evenly over the clamped span. The path
+enters at the lattice corner nearest the start, sweeps the rows (or the columns) back and
+forth at the maximum speed, and ends at the last lattice point. Among the lattices whose
+path fits the budget, the one with the most points is flown; ties go to rows along x.
+Readings are taken along the whole path, transit included, at the sensor rate; a path
+shorter than the budget ends early.
 """
 
 from __future__ import annotations
@@ -29,19 +33,34 @@ class GridPlanner:
 
     def plan(self, problem: Problem) -> Plan:
         p = problem.platform
-        lo, hi = (np.asarray(b, dtype=float) for b in problem.area.bounds(region=True))
+        flo, fhi = (np.asarray(b, dtype=float) for b in problem.area.bounds(region=True))
+        slo, shi = problem.score_bounds()
         start = np.array(p.start, dtype=float)
-        path = fit_lattice(lo, hi, start, p.speed * p.budget_s)
+        path = fit_lattice(slo, shi, flo, fhi, start, p.speed * p.budget_s)
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
         t = np.concatenate([[0.0], np.cumsum(seg) / p.speed])
         xyz = np.column_stack([path, np.full(len(path), p.height)])
         return Plan(t, xyz, np.full(len(t) - 1, np.nan), self.name)
 
 
-def fit_lattice(lo: Array, hi: Array, start: Array, reach: float) -> Array:
-    """Path ``(k, 2)`` from ``start`` over the densest nearly square lattice within ``reach`` m.
+def lattice_lines(lo: float, hi: float, n: int, flo: float, fhi: float) -> Array:
+    """``n`` line positions (m) at the cell centres of ``[lo, hi]``, clamped into the
+    flight interval ``[flo, fhi]`` (end lines onto its edge, the others spread evenly
+    between them)."""
+    half = (hi - lo) / (2 * n)
+    a = float(np.clip(lo + half, flo, fhi))
+    b = float(np.clip(hi - half, flo, fhi))
+    return np.linspace(a, b, n) if n > 1 else np.array([0.5 * (a + b)])
 
-    For ``n`` sweep lines the lattice has ``round(n * other side / line spacing side)``
+
+def fit_lattice(
+    lo: Array, hi: Array, flo: Array, fhi: Array, start: Array, reach: float
+) -> Array:
+    """Path ``(k, 2)`` from ``start`` over the densest nearly square lattice laid over the
+    scored box ``[lo, hi]`` and clamped into the flight box ``[flo, fhi]``, within
+    ``reach`` m.
+
+    For ``n`` sweep lines the lattice has ``round(n * line length / region width)``
     points per line, so that its cells are as square as integers allow.
     """
     width = hi - lo
@@ -52,7 +71,9 @@ def fit_lattice(lo: Array, hi: Array, start: Array, reach: float) -> Array:
         for lines in range(1, _MAX_LINES + 1):
             per_line = max(1, round(lines * side / across))
             nx, ny = (per_line, lines) if along_x else (lines, per_line)
-            path = boustrophedon(lo, hi, nx, ny, start, along_x)
+            xs = lattice_lines(lo[0], hi[0], nx, flo[0], fhi[0])
+            ys = lattice_lines(lo[1], hi[1], ny, flo[1], fhi[1])
+            path = boustrophedon(xs, ys, start, along_x)
             length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
             if length > reach + 1e-9:
                 break
@@ -62,22 +83,13 @@ def fit_lattice(lo: Array, hi: Array, start: Array, reach: float) -> Array:
     return best
 
 
-def boustrophedon_length(lo: Array, hi: Array, nx: int, ny: int) -> float:
-    """Length (m) of the sweep itself, transit excluded, rows along x."""
-    sx, sy = (hi - lo) / (nx, ny)
-    return float(ny * (nx - 1) * sx + (ny - 1) * sy)
+def boustrophedon(xs: Array, ys: Array, start: Array, rows_along_x: bool = True) -> Array:
+    """Turning points ``(k, 2)`` of the sweep over the lattice ``xs x ys`` (m), after
+    ``start``.
 
-
-def boustrophedon(
-    lo: Array, hi: Array, nx: int, ny: int, start: Array, rows_along_x: bool = True
-) -> Array:
-    """Turning points ``(k, 2)`` of the sweep over the ``nx x ny`` cell-centre lattice.
-
-    The sweep starts at the lattice corner nearest ``start`` (the transit from ``start`` is
-    the first segment of the returned path's use, not included here).
+    The sweep starts at the lattice corner nearest ``start``; the returned path begins
+    with ``start`` itself (the transit is its first segment).
     """
-    xs = lo[0] + (np.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx
-    ys = lo[1] + (np.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny
     corners = [(fx, fy) for fx in (False, True) for fy in (False, True)]
     best: Array | None = None
     for flip_x, flip_y in corners:
