@@ -47,9 +47,12 @@ def _setup() -> tuple[Readings, Readings, object]:
 
 @pytest.mark.parametrize("method", ["dense", "spectral"])
 def test_gains_equal_brute_force_log_determinants(method: str) -> None:
-    """Oracle: the joint covariance of every reading (Eq. 7 + noise), and the entropies as
-    log-determinants; the fast formulas (Schur complements and the reverse Woodbury
-    removal of S_y's excluded readings) must agree to 1e-8 (dense) / 1e-6 (spectral)."""
+    """Oracle: the joint covariance of every reading (Eq. 7 + noise), with each lattice
+    reading's noise variance N_j / (1 - w_j) (the soft removal of DESIGN section 6, w_j =
+    exp(-d_j^2 / 2 rho^2); w_j = 1 removes it), and the entropies as log-determinants. The
+    fast formulas (Schur complements and the reverse Woodbury removal) must agree to 1e-8
+    (dense) / 1e-6 (spectral); the fast path ignores w < 1e-6, which moves a gain by less
+    than 1e-6 nats here (measured 2e-8)."""
     flown, cand, lattice = _setup()
     everything = Readings.concat([flown, cand, lattice.readings])
     cov = footprint_covariance(MODEL, everything.footprint, everything.footprint)
@@ -58,27 +61,54 @@ def test_gains_equal_brute_force_log_determinants(method: str) -> None:
     A = list(range(nA))
     S = np.arange(nA + nC, len(everything))
     excluded = lattice.excluded(cand.footprint.centres())
-    assert any(e.size > 1 for e in excluded)  # the test exercises multi-reading removal
+    assert any(np.sum(w > 0.1) > 1 for _, w in excluded)  # several readings removed
     prior = make_prior(MODEL, LOWER, UPPER, method=method)
     post = prior.condition(flown)
     post_all = post.condition(lattice.readings)
     ent = entropy_gain(post, cand)
     mi = mi_gain(post, post_all, cand, lattice)
     tol = 1e-8 if method == "dense" else 1e-6
+    rho = lattice.taper
     for k in range(nC):
         y = nA + k
-        keep = [int(j) for i, j in enumerate(S) if i not in set(excluded[k].tolist())]
+        d2 = np.sum((lattice.centres - cand.footprint.centres()[k]) ** 2, axis=1)
+        w = np.exp(-d2 / (2 * rho**2))
+        keep = [int(j) for i, j in enumerate(S) if w[i] < 1 - 1e-12]
+        soft = cov.copy()
+        for i, j in enumerate(S):
+            if w[i] < 1 - 1e-12:
+                soft[j, j] += everything.noise_var[j] * w[i] / (1 - w[i])
         h_a = _cond_entropy(cov, y, A)
-        h_as = _cond_entropy(cov, y, A + keep)
+        h_as = _cond_entropy(soft, y, A + keep)
         assert ent[k] == pytest.approx(h_a, abs=tol)
-        assert mi[k] == pytest.approx(h_a - h_as, abs=tol)
+        assert mi[k] == pytest.approx(h_a - h_as, abs=max(tol, 1e-6))
+
+
+@pytest.mark.parametrize("spacing", [0.1, 0.2, 0.25])
+def test_mi_does_not_alias_with_the_lattice(spacing: float) -> None:
+    """DESIGN section 6: at the first decision (no readings), MI at 6 x 6 offsets spanning
+    one lattice cell near the centre of the default area varies by less than 1 % (the
+    hard cut at the footprint radius that it replaced rippled by 5.8 %: 2.326 nats on a
+    lattice point, 2.195 at a cell's centre, issue 10). Over 0.2 m near the centre the
+    border's own effect is below 1e-4 nats."""
+    cfg = Config().with_values(static={"candidate_spacing": spacing})
+    prior = prior_from_config(cfg)
+    sensor = sensor_from_config(cfg)
+    lattice = make_lattice(area_from_config(cfg), sensor, 1.8, spacing)
+    post_all = prior.condition(lattice.readings)
+    base = lattice.centres[np.argmin(np.linalg.norm(lattice.centres - 2.0, axis=1))]
+    grid = np.linspace(0.0, 1.0, 6)
+    offsets = spacing * np.array([(a, b) for a in grid for b in grid])
+    cand = observe(sensor, Poses.nadir(base + offsets, 1.8))
+    gains = mi_gain(prior, post_all, cand, lattice)
+    assert (gains.max() - gains.min()) / gains.mean() < 0.01
 
 
 def test_mi_values_stated_in_design() -> None:
-    """DESIGN section 6 measured, on the default setting with no earlier readings:
-    2.19 nats at the centre, 2.07 at 0.2 m from a border, 1.54 in a corner (the lattice
-    corner pose (0.2, 0.2) of the default 0.2 m candidate lattice), to the 0.01 nats
-    those figures are quoted to."""
+    """docs/design.md measured, on the default setting with no earlier readings and the
+    soft exclusion: 2.24 nats at the centre, 2.18 at 0.2 m from a border, 2.11 at
+    (0.2, 0.2) near a corner, to the 0.01 nats those figures are quoted to (the hard cut
+    it replaced gave 2.19 / 2.07 / 1.54, DESIGN section 6)."""
     cfg = Config()
     prior = prior_from_config(cfg)
     sensor = sensor_from_config(cfg)
@@ -86,7 +116,7 @@ def test_mi_values_stated_in_design() -> None:
     post_all = prior.condition(lattice.readings)
     cand = observe(sensor, Poses.nadir([[2.0, 2.0], [2.0, 0.2], [0.2, 0.2]], 1.8))
     gains = mi_gain(prior, post_all, cand, lattice)
-    np.testing.assert_allclose(gains, [2.19, 2.07, 1.54], atol=0.01)
+    np.testing.assert_allclose(gains, [2.24, 2.18, 2.11], atol=0.01)
 
 
 def test_entropy_goes_to_the_edges_and_mi_does_not() -> None:

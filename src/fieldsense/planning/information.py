@@ -5,16 +5,23 @@ Everything is Gaussian, so entropies are log-variances:
     H(y | A) = 1/2 log(2 pi e Var(y | A))                                     (8, 9)
     MI gain(y) = H(y | A) - H(y | A u S_y)                                    (11)
 
-where ``S_y`` is the set of **candidate readings** on the lattice ``V`` minus those whose
-centre lies within ``y``'s footprint radius (Krause, Singh & Guestrin 2008, where it is
-``V \\ (A u y)``). ``Var(y | A u S_y)`` comes from the posterior given ``A u S`` (all of the
-lattice) by removing the few excluded readings ``R`` exactly:
+where ``S_y`` is the set of **candidate readings** on the lattice ``V`` with those near
+``y`` removed (Krause, Singh & Guestrin 2008, where it is ``V \\ (A u y)``). The removal is
+*soft*: lattice reading ``j`` at distance ``d_j`` from ``y``'s centre keeps the fraction
+``1 - w_j`` of its information, ``w_j = exp(-d_j^2 / (2 rho^2))``, i.e. its noise variance
+becomes ``N_j / (1 - w_j)`` (a reading coinciding with ``y`` is removed entirely). A hard
+cut at the footprint radius removes 1 to 4 readings depending on where ``y`` sits between
+lattice points and makes the gain ripple with the lattice; the smooth weight's sum over a
+lattice does not depend on the offset to within ``exp(-2 pi^2 rho^2 / s^2)`` (Poisson
+summation; ``rho`` = the larger of the footprint radius and the lattice spacing ``s``, so
+below 3e-9). ``Var(y | A u S_y)`` comes from the posterior given ``A u S`` (all of the
+lattice) by giving back the removed information ``H_R' W N_R^-1 H_R`` of the readings ``R``
+with ``w_j >= 1e-6`` (Woodbury's identity run backwards):
 
-    Var(y | A u S \\ R) = Var(y | A u S) + c' (N_R - Cov(f_R | A u S))^-1 c,
+    Var(y | A u S_y) = Var(y | A u S) + c' (N_R W^-1 - Cov(f_R | A u S))^-1 c,
     c = Cov(f_y, f_R | A u S),
 
-with ``N_R`` the excluded readings' noise covariance (Woodbury's identity run backwards: in
-information form, removing ``R`` subtracts ``H_R' N_R^-1 H_R``). All functions are pure.
+with ``N_R`` the readings' noise covariance and ``W = diag(w_j)``. All functions are pure.
 """
 
 from __future__ import annotations
@@ -53,29 +60,48 @@ class Lattice:
     centres
         ``(m, 2)`` their footprint centres (m).
     radius
-        Exclusion radius (m): a candidate reading ``y`` ignores the lattice readings whose
-        centre lies within this distance of ``y``'s centre (its footprint radius).
+        The candidate readings' footprint radius (m).
+    spacing
+        The lattice spacing (m).
     """
 
     readings: Readings
     centres: Array
     radius: float
+    spacing: float
 
-    def excluded(self, centres: Array) -> list[NDArray[np.intp]]:
-        """Indices of the lattice readings excluded for each candidate centre ``(k, 2)``."""
-        d = np.linalg.norm(centres[:, None, :] - self.centres[None, :, :], axis=2)
-        return [np.flatnonzero(row <= self.radius + 1e-9) for row in d]
+    @property
+    def taper(self) -> float:
+        """``rho`` (m) of the soft exclusion: the larger of the footprint radius and the
+        lattice spacing (see the module docstring)."""
+        return max(self.radius, self.spacing)
+
+    def excluded(self, centres: Array) -> list[tuple[NDArray[np.intp], Array]]:
+        """For each candidate centre ``(k, 2)``: the lattice readings it removes (those with
+        ``w >= 1e-6``) and the fraction ``w`` of each one's information removed."""
+        rho = self.taper
+        d2 = np.sum((centres[:, None, :] - self.centres[None, :, :]) ** 2, axis=2)
+        w = np.exp(-d2 / (2 * rho**2))
+        out = []
+        for row in w:
+            idx = np.flatnonzero(row >= _W_MIN)
+            out.append((idx, row[idx]))
+        return out
+
+
+_W_MIN = 1e-6
 
 
 def conditional_variance_without(
     post_all: Posterior,
     candidates: Readings,
     lattice: Lattice,
-    excluded: list[NDArray[np.intp]],
+    excluded: list[tuple[NDArray[np.intp], Array]],
 ) -> Array:
-    """``Var(y | A u S \\ R_y)`` of each candidate, from ``post_all`` = posterior given A u S."""
+    """``Var(y | A u S_y)`` of each candidate, from ``post_all`` = posterior given A u S,
+    with the soft removal ``excluded`` of :meth:`Lattice.excluded`."""
     var = post_all.reading_variance(candidates.footprint, candidates.noise_var)
-    union = np.unique(np.concatenate([e for e in excluded if e.size] or [np.zeros(0, int)]))
+    union = np.unique(np.concatenate([e for e, _ in excluded if e.size] or [np.zeros(0, int)]))
     if union.size == 0:
         return var
     fr = lattice.readings.footprint[union]
@@ -84,12 +110,12 @@ def conditional_variance_without(
     noise = lattice.readings.noise_var[union] + post_all.model.nugget
     where = {int(j): i for i, j in enumerate(union)}
     out = var.copy()
-    for y, idx in enumerate(excluded):
+    for y, (idx, w) in enumerate(excluded):
         if idx.size == 0:
             continue
         pos = np.array([where[int(j)] for j in idx])
         c = c_all[y, pos]
-        gap = np.diag(noise[pos]) - cov_r[np.ix_(pos, pos)]
+        gap = np.diag(noise[pos] / w) - cov_r[np.ix_(pos, pos)]
         out[y] += float(c @ np.linalg.solve(gap, c))
     return out
 

@@ -26,4 +26,6 @@ def make_lattice(area: Area, sensor: Sensor, height: float, spacing: float) -> L
     """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice."""
     pts = lattice_points(area, spacing)
     readings = observe(sensor, Poses.nadir(pts, height))
-    return Lattice(readings, readings.footprint.centres(), sensor.footprint_radius(height))
+    return Lattice(
+        readings, readings.footprint.centres(), sensor.footprint_radius(height), spacing
+    )
