@@ -307,9 +307,7 @@ def _resolve_aliases(table: str, values: Mapping[str, Any]) -> dict[str, Any]:
                 f"false = 0), got {value!r}"
             )
         if new in values:
-            raise ConfigError(
-                f"config [{table}]: give {new} or its old name {old}, not both"
-            )
+            raise ConfigError(f"config [{table}]: give {new} or its old name {old}, not both")
         out[new] = convert(value)
     return out
 

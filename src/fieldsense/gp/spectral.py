@@ -276,9 +276,7 @@ class SpectralPosterior(Posterior):
     ) -> SpectralPosterior:
         """The unconditioned GP in ``basis``."""
         m = basis.size
-        return cls(
-            model, basis, mean, mean_std, Summary(), np.eye(m), np.zeros(m), np.zeros(m)
-        )
+        return cls(model, basis, mean, mean_std, Summary(), np.eye(m), np.zeros(m), np.zeros(m))
 
     def condition(self, readings: Readings) -> SpectralPosterior:
         if len(readings) == 0:

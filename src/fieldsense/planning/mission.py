@@ -36,19 +36,25 @@ def make_planner(name: str) -> Planner:
         raise ValueError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}") from None
 
 
-def static_candidates(cfg: Config) -> Poses:
-    """Candidate static-node poses: nadir at ``static.height`` on the candidate lattice."""
+def static_candidates(cfg: Config, offset: tuple[float, float] = (0.0, 0.0)) -> Poses:
+    """Candidate static-node poses: nadir at ``static.height`` on the candidate lattice
+    (shifted by ``offset``, m)."""
     return Poses.nadir(
-        lattice_points(area_from_config(cfg), cfg.static.candidate_spacing), cfg.static.height
+        lattice_points(area_from_config(cfg), cfg.static.candidate_spacing, offset),
+        cfg.static.height,
     )
 
 
 def place_static(
-    cfg: Config, count: int | None = None, prior: Posterior | None = None
+    cfg: Config,
+    count: int | None = None,
+    prior: Posterior | None = None,
+    offset: tuple[float, float] = (0.0, 0.0),
 ) -> Placement:
-    """Greedy-MI placement of ``count`` (default ``static.count``) static nodes."""
+    """Greedy-MI placement of ``count`` (default ``static.count``) static nodes over the
+    candidate lattice shifted by ``offset`` (m)."""
     prior = prior_from_config(cfg) if prior is None else prior
-    poses = static_candidates(cfg)
+    poses = static_candidates(cfg, offset)
     sensor = sensor_from_config(cfg)
     n = cfg.static.count if count is None else count
     return place(prior, poses, observe(sensor, poses), n)

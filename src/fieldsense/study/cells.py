@@ -9,16 +9,27 @@ the mean against the field is recorded at every step (``t = 0`` is after the sta
 readings, before the flight).
 
 Seeds. Run ``r`` draws its field from ``default_rng([seed, 0, r])``: the same field for every
-cell, so that planners and static counts are compared on common fields. The static
-readings' noise of run ``r`` with ``c`` nodes comes from ``default_rng([seed, 1, c, r])``
-(common to the planners, whose static readings are the same), the mobile readings' from
-``default_rng([seed, 2, c, i_p, r])`` with ``i_p`` the planner's index in
-``("grid", "entropy", "mi")``. A run's numbers therefore do not depend on how runs are
-grouped or on how many workers compute them.
+cell, so that planners and static counts are compared on common fields. Its constant mean
+is drawn from the prior the estimator uses (``N(mean, mean_std^2)``, DESIGN section 3), with
+the standard normal deviate from ``default_rng([seed, 3, r])``; for ``mean_std = 0`` it is
+``mean``, and for ``inf`` (GLS, whose estimate moves with the mean and leaves the RMSE
+unchanged) it is ``mean`` as well. The static readings' noise of run ``r`` with ``c`` nodes
+comes from ``default_rng([seed, 1, c, r])`` (common to the planners, whose static readings
+are the same), the mobile readings' from ``default_rng([seed, 2, c, i_p, r])`` with ``i_p``
+the planner's index in ``("grid", "entropy", "mi")``. A run's numbers therefore do not
+depend on how runs are grouped or on how many workers compute them.
+
+Layouts. With ``[study] layouts = L`` the runs are split into ``L`` consecutive blocks
+(run ``r`` in block ``r L // runs``), and block ``b >= 1`` places its static nodes over the
+candidate lattice shifted by an offset uniform within one lattice cell, from
+``default_rng([seed, 4, b])``; block 0 keeps the unshifted lattice (``L = 1``: the paper's
+single layout). RMSE is scored over ``[study] score_region`` (default: the whole area).
 """
 
 from __future__ import annotations
 
+import itertools
+import math
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from functools import lru_cache
@@ -41,9 +52,13 @@ from fieldsense.sensing.readings import Readings, sampling_matrix
 
 PLANNER_INDEX = {"grid": 0, "entropy": 1, "mi": 2}
 STUDY_SEEDS = (
-    "field of run r: numpy default_rng([seed, 0, r]); static readings' noise of run r with c "
+    "field of run r: numpy default_rng([seed, 0, r]); its mean: mean + mean_std * z, z the "
+    "standard normal of default_rng([seed, 3, r]) (mean itself for mean_std = 0 or inf); "
+    "static readings' noise of run r with c "
     "static nodes: default_rng([seed, 1, c, r]); mobile readings' noise of run r in cell "
-    "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2 for grid, entropy, mi"
+    "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2 for grid, entropy, mi; "
+    "static layout b >= 1: candidate lattice offset default_rng([seed, 4, b]).uniform(-s/2, "
+    "s/2, 2), s = static.candidate_spacing; run r uses layout r * layouts // runs"
 )
 
 
@@ -53,6 +68,7 @@ class Cell:
 
     static: int
     planner: str
+    layout: int
     placement: Placement
     plan: Plan
     steps: Array  # (T,) evaluation times (s)
@@ -72,9 +88,38 @@ def steps_of(cfg: Config) -> Array:
     return t if abs(t[-1] - p.budget_s) < 1e-9 else np.append(t, p.budget_s).astype(np.float64)
 
 
+def layout_blocks(layouts: int, runs: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each static layout's block of runs: run ``r`` is in block
+    ``r * layouts // runs``."""
+    starts = [-(-b * runs // layouts) for b in range(layouts + 1)]  # ceil(b runs / L)
+    return list(itertools.pairwise(starts))
+
+
+def layout_offset(cfg: Config, layout: int) -> tuple[float, float]:
+    """Candidate-lattice offset (m) of static layout ``layout`` (0: none)."""
+    if layout == 0:
+        return (0.0, 0.0)
+    s = cfg.static.candidate_spacing
+    dx, dy = np.random.default_rng([cfg.study.seed, 4, layout]).uniform(-s / 2, s / 2, 2)
+    return (float(dx), float(dy))
+
+
+def score_mask(cfg: Config, area: Area) -> NDArray[np.bool_]:
+    """``(ny, nx)`` cells RMSE is scored on: centres inside ``[study] score_region``."""
+    box = cfg.study.score_region
+    if not box:
+        return np.ones(area.shape, dtype=bool)
+    inside = area.contains(area.cells, tol=0.0)
+    (x0, y0), (x1, y1) = box
+    p = area.cells
+    inside &= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    return np.asarray(inside.reshape(area.shape), dtype=bool)
+
+
 @lru_cache(maxsize=4)
-def _placement(text: str, count: int) -> Placement:
-    return place_static(_config(text), count)
+def _placement(text: str, count: int, layout: int = 0) -> Placement:
+    cfg = _config(text)
+    return place_static(cfg, count, offset=layout_offset(cfg, layout))
 
 
 @lru_cache(maxsize=2)
@@ -94,12 +139,17 @@ def cell_config(text: str) -> Config:
 _config = cell_config
 
 
+def prepare(text: str, static: int, planner: str, layout: int = 0) -> Cell:
+    """The shared part of cell ``(static, planner)`` of the study configured by ``text``,
+    with static layout ``layout`` (irrelevant, so 0, without static nodes)."""
+    return _prepare(text, static, planner, layout if static > 0 else 0)
+
+
 @lru_cache(maxsize=2)
-def prepare(text: str, static: int, planner: str) -> Cell:
-    """The shared part of cell ``(static, planner)`` of the study configured by ``text``."""
+def _prepare(text: str, static: int, planner: str, layout: int) -> Cell:
     cfg = _config(text)
     area = area_from_config(cfg)
-    placement = _placement(text, static)
+    placement = _placement(text, static, layout)
     prior = prior_from_config(cfg)
     s_read = static_readings(cfg, placement.poses)
     prob = problem(cfg, prior.condition(s_read))
@@ -112,6 +162,7 @@ def prepare(text: str, static: int, planner: str) -> Cell:
     return Cell(
         static,
         planner,
+        layout,
         placement,
         plan,
         steps,
@@ -142,14 +193,43 @@ def _gains(
     return tuple(gains), np.array(m1), np.array(oo)
 
 
+def static_std_at_readings(text: str, static: int, planner: str, layout: int = 0) -> Array:
+    """``[at readings, over the region]`` (degC): the static network's posterior std alone
+    (known mean, Eq. 5) averaged over the mobile readings' centres (nearest grid cell) and
+    over the scored cells; the paper's remark that the greedy planners measure where the
+    static-only variance is high compares the two."""
+    cfg = _config(text)
+    cell = prepare(text, static, planner, layout)
+    area = area_from_config(cfg)
+    n_static = int(cell.bounds[0])
+    std = cell.prior.condition(cell.readings[:n_static]).prior_std(area)
+    xy = cell.readings[n_static:].footprint.centres()
+    if len(xy) == 0:
+        return np.array([np.nan, float(np.mean(std[score_mask(cfg, area)]))])
+    ix = np.clip(np.floor(xy[:, 0] / area.resolution).astype(int), 0, area.shape[1] - 1)
+    iy = np.clip(np.floor(xy[:, 1] / area.resolution).astype(int), 0, area.shape[0] - 1)
+    return np.array([float(np.mean(std[iy, ix])), float(np.mean(std[score_mask(cfg, area)]))])
+
+
+def run_means(cfg: Config, runs: NDArray[np.intp]) -> Array:
+    """The constant means ``(len(runs),)`` (degC) of the given runs' fields, drawn from the
+    estimator's prior ``N(mean, mean_std^2)`` (see the module docstring)."""
+    tau = cfg.field.mean_std
+    if tau == 0 or math.isinf(tau):
+        return np.full(len(runs), cfg.field.mean)
+    z = [np.random.default_rng([cfg.study.seed, 3, int(r)]).standard_normal() for r in runs]
+    return cfg.field.mean + tau * np.array(z)
+
+
 def run_fields(text: str, runs: NDArray[np.intp]) -> Array:
     """The truth fields ``(len(runs), ny, nx)`` of the given runs (degC)."""
     cfg = _config(text)
     sampler = _sampler(text)
+    means = run_means(cfg, runs)
     return np.stack(
         [
-            sampler.sample(np.random.default_rng([cfg.study.seed, 0, int(r)]), 1, cfg.field.mean)[0]
-            for r in runs
+            sampler.sample(np.random.default_rng([cfg.study.seed, 0, int(r)]), 1, float(mu))[0]
+            for r, mu in zip(runs, means, strict=True)
         ]
     )
 
@@ -167,24 +247,25 @@ def run_noise(cfg: Config, cell: Cell, runs: NDArray[np.intp]) -> Array:
         out[n_static:, k] = np.random.default_rng([seed, 2, c, p, int(r)]).standard_normal(
             len(sd) - n_static
         )
-    return out * sd[:, None]
+    return np.asarray(out * sd[:, None], dtype=np.float64)
 
 
 def simulate_chunk(
-    text: str, static: int, planner: str, runs: NDArray[np.intp]
+    text: str, static: int, planner: str, runs: NDArray[np.intp], layout: int = 0
 ) -> tuple[Array, Array]:
-    """RMSE ``(len(runs), T)`` (degC) of the runs and their final mean maps ``(len(runs), ny,
-    nx)``; computed with one BLAS thread (parallelism is across runs, and the numbers then
-    do not depend on the machine's thread count)."""
+    """RMSE ``(len(runs), T)`` (degC) over the scored cells of the runs (all of static
+    layout ``layout``) and their final mean maps ``(len(runs), ny, nx)``; computed with one
+    BLAS thread (parallelism is across runs, and the numbers then do not depend on the
+    machine's thread count)."""
     with _single_thread_blas():
-        return _simulate_chunk(text, static, planner, runs)
+        return _simulate_chunk(text, static, planner, runs, layout)
 
 
 def _simulate_chunk(
-    text: str, static: int, planner: str, runs: NDArray[np.intp]
+    text: str, static: int, planner: str, runs: NDArray[np.intp], layout: int
 ) -> tuple[Array, Array]:
     cfg = _config(text)
-    cell = prepare(text, static, planner)
+    cell = prepare(text, static, planner, layout)
     area = area_from_config(cfg)
     fields = run_fields(text, runs)
     values = cell.sampling @ fields.reshape(len(runs), -1).T + run_noise(cfg, cell, runs)
@@ -202,6 +283,7 @@ def _filtered(
     assert cell.oo is not None
     prior = cell.prior
     assert isinstance(prior, SpectralPosterior)
+    mask = score_mask(cfg, area)
     u = values - cfg.field.mean
     m = np.zeros((prior.basis.size, u.shape[1]))
     u1 = np.zeros(u.shape[1])
@@ -218,7 +300,7 @@ def _filtered(
         maps = (
             prior.basis.grid_means(coefs, area.x, area.y) + (cfg.field.mean + shift)[:, None, None]
         )
-        rmse.append(np.sqrt(np.mean((maps - fields) ** 2, axis=(1, 2))))
+        rmse.append(np.sqrt(np.mean(((maps - fields) ** 2)[:, mask], axis=1)))
         final = maps
     return np.array(rmse).T, final
 
@@ -229,6 +311,7 @@ def _generic(
     """Any solver: condition each run's posterior step by step (slower, same numbers)."""
     rmse = np.zeros((fields.shape[0], len(cell.steps)))
     finals = np.zeros_like(fields)
+    mask = score_mask(cfg, area)
     for k in range(fields.shape[0]):
         readings = cell.readings.with_values(values[:, k])
         post, done = cell.prior, 0
@@ -236,7 +319,7 @@ def _generic(
             post = post.condition(readings[done:upto])
             done = int(upto)
             mean = post.predict(area).mean
-            rmse[k, t] = np.sqrt(np.mean((mean - fields[k]) ** 2))
+            rmse[k, t] = np.sqrt(np.mean((mean - fields[k])[mask] ** 2))
         finals[k] = mean
     return rmse, finals
 
@@ -251,5 +334,8 @@ def _single_thread_blas() -> AbstractContextManager[object]:
 
 def config_text(cfg: Config) -> str:
     """The canonical text a study's runs are keyed by: the configuration with
-    ``study.runs = 1``, since no run depends on how many others there are."""
+    ``study.runs = 1``, since no run depends on how many others there are (unless the
+    study has several static layouts, whose blocks of runs depend on it)."""
+    if cfg.study.layouts > 1:
+        return render(cfg)
     return render(cfg.with_values(study={"runs": 1}))

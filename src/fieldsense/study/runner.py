@@ -27,7 +27,14 @@ import numpy as np
 from fieldsense.config import Config
 from fieldsense.errors import InputError
 from fieldsense.gp.prior import area_from_config
-from fieldsense.study.cells import cell_config, config_text, prepare, simulate_chunk
+from fieldsense.study.cells import (
+    cell_config,
+    config_text,
+    layout_blocks,
+    prepare,
+    simulate_chunk,
+    static_std_at_readings,
+)
 
 CHUNK = 25
 _BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -35,12 +42,13 @@ _BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 @dataclass(frozen=True)
 class Task:
-    """``runs[start:stop]`` of cell ``(static, planner)``."""
+    """``runs[start:stop]`` of cell ``(static, planner)``, all of static layout ``layout``."""
 
     static: int
     planner: str
     start: int
     stop: int
+    layout: int = 0
 
     @property
     def name(self) -> str:
@@ -52,20 +60,26 @@ class StudyInterruptedError(Exception):
 
 
 def tasks_of(cfg: Config, runs: int) -> list[Task]:
-    """Every task of the study, cell by cell."""
+    """Every task of the study, cell by cell; a task never spans two static layouts."""
+    blocks = layout_blocks(cfg.study.layouts, runs)
     return [
-        Task(c, p, s, min(s + CHUNK, runs))
+        Task(c, p, s, min(s + CHUNK, stop), b)
         for c in cfg.study.static_counts
         for p in cfg.study.planners
-        for s in range(0, runs, CHUNK)
+        for b, (start, stop) in enumerate(blocks)
+        for s in range(start, stop, CHUNK)
     ]
 
 
 def run_task(text: str, task: Task) -> dict[str, Any]:
-    """Compute one task (in a worker): RMSE of its runs, and run 0's final map if it has it."""
+    """Compute one task (in a worker): RMSE of its runs; at the start of a layout's block,
+    the static-only std at the mobile readings; run 0's final map if it has it."""
     runs = np.arange(task.start, task.stop)
-    rmse, finals = simulate_chunk(text, task.static, task.planner, runs)
+    rmse, finals = simulate_chunk(text, task.static, task.planner, runs, task.layout)
     out: dict[str, Any] = {"rmse": rmse}
+    cfg = cell_config(text)
+    if task.start == layout_blocks(cfg.study.layouts, cfg.study.runs)[task.layout][0]:
+        out["seeking"] = static_std_at_readings(text, task.static, task.planner, task.layout)
     if task.start == 0:  # what the figures show of this cell
         cell = prepare(text, task.static, task.planner)
         static = cell.prior.condition(cell.readings[: int(cell.bounds[0])])

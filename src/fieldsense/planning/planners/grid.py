@@ -4,7 +4,7 @@ The lattice spreads the samples evenly over the *scored* region (the cells RMSE 
 on, ``[study] score_region``, by default the whole area): ``n`` sweep lines at the cell
 centres of that region, i.e. half a line spacing inside each of its edges, and
 ``round(n x line length / region width)`` points per line so that the cells are nearly
-square. Lines (and line ends) that would fall outside the flight region are clamped onto
+square (at least two on a single line). Lines (and line ends) that would fall outside the flight region are clamped onto
 its edge, and the lines between are then spread evenly over the clamped span. The path
 enters at the lattice corner nearest the start, sweeps the rows (or the columns) back and
 forth at the maximum speed, and ends at the last lattice point. Among the lattices whose
@@ -53,15 +53,14 @@ def lattice_lines(lo: float, hi: float, n: int, flo: float, fhi: float) -> Array
     return np.linspace(a, b, n) if n > 1 else np.array([0.5 * (a + b)])
 
 
-def fit_lattice(
-    lo: Array, hi: Array, flo: Array, fhi: Array, start: Array, reach: float
-) -> Array:
+def fit_lattice(lo: Array, hi: Array, flo: Array, fhi: Array, start: Array, reach: float) -> Array:
     """Path ``(k, 2)`` from ``start`` over the densest nearly square lattice laid over the
     scored box ``[lo, hi]`` and clamped into the flight box ``[flo, fhi]``, within
     ``reach`` m.
 
     For ``n`` sweep lines the lattice has ``round(n * line length / region width)``
-    points per line, so that its cells are as square as integers allow.
+    points per line, so that its cells are as square as integers allow (and a single
+    line has at least its two ends: a budget too short for two lines sweeps one).
     """
     width = hi - lo
     best_key: tuple[int, int] | None = None
@@ -69,7 +68,7 @@ def fit_lattice(
     for along_x in (True, False):
         side, across = (width[0], width[1]) if along_x else (width[1], width[0])
         for lines in range(1, _MAX_LINES + 1):
-            per_line = max(1, round(lines * side / across))
+            per_line = max(2 if lines == 1 else 1, round(lines * side / across))
             nx, ny = (per_line, lines) if along_x else (lines, per_line)
             xs = lattice_lines(lo[0], hi[0], nx, flo[0], fhi[0])
             ys = lattice_lines(lo[1], hi[1], ny, flo[1], fhi[1])
