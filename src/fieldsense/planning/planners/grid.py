@@ -4,8 +4,9 @@ The lattice spreads the samples evenly over the *scored* region (the cells RMSE 
 on, ``[study] score_region``, by default the whole area): ``n`` sweep lines at the cell
 centres of that region, i.e. half a line spacing inside each of its edges, and
 ``round(n x line length / region width)`` points per line so that the cells are nearly
-square (at least two on a single line). Lines (and line ends) that would fall outside the flight region are clamped onto
-its edge, and the lines between are then spread evenly over the clamped span. The path
+square (at least two on a single line). Lines (and line ends) that would fall outside the
+flight region are clamped onto its edge, and the lines between are then spread evenly
+over the clamped span. The path
 enters at the lattice corner nearest the start, sweeps the rows (or the columns) back and
 forth at the maximum speed, and ends at the last lattice point. Among the lattices whose
 path fits the budget, the one with the most points is flown; ties go to rows along x.
