@@ -346,7 +346,10 @@ def test_unknown_table_and_key_are_refused_naming_them() -> None:
         # a smaller area leaves the default region (to 3.5 m) outside
         ("[area]\nsize = [2.0, 2.0]\nresolution = 0.1", "[area].flight_region"),
         # start outside the default region [0.5, 3.5]^2 but inside the area
-        ("[area]\nflight_region = [[0.5, 0.5], [3.5, 3.5]]\n[platform]\nstart = [0.2, 2.0]", "[platform].start"),
+        (
+            "[area]\nflight_region = [[0.5, 0.5], [3.5, 3.5]]\n[platform]\nstart = [0.2, 2.0]",
+            "[platform].start",
+        ),
         ("[study]\nscore_region = [[0.0, 0.0], [4.5, 4.0]]", "[study].score_region"),
         ("[study]\nscore_region = [[1.0, 0.0], [1.0, 4.0]]", "[study].score_region"),
         ("[study]\nscore_region = [[0.0, 0.0]]", "[study].score_region"),

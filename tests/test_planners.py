@@ -151,7 +151,8 @@ def test_grid_lattice_covers_the_scored_region_clamped_into_the_flight_region(
     pts = GridPlanner().plan(prob).path[1:, :2]  # the start is not a lattice point
     slo, shi = prob.score_bounds()
     flo, fhi = (np.array(c) for c in flight)
-    assert np.all(pts >= flo - 1e-12) and np.all(pts <= fhi + 1e-12)
+    assert np.all(pts >= flo - 1e-12)
+    assert np.all(pts <= fhi + 1e-12)
     for axis in (0, 1):
         lines = np.unique(pts[:, axis].round(9))
         assert len(lines) >= 2

@@ -177,6 +177,12 @@ class Posterior(ABC):
         self._require_values()
         return self.mean + s.u1 / prec, 1.0 / math.sqrt(prec)
 
+    def level_std(self) -> float:
+        """Standard error (degC) of :meth:`level`; it does not depend on the values (0 for a
+        known mean, and for GLS before any reading, when the prior mean is kept)."""
+        prec = float(mean_precision(self.summary.oo, self.mean_std))
+        return 1.0 / math.sqrt(prec) if math.isfinite(prec) and prec > 0 else 0.0
+
     def predict(self, area: Area) -> Estimate:
         """Posterior mean and standard deviation maps on ``area``'s grid (Eqs. 4-5)."""
         ku, k1, var = self._grid_terms(area)
@@ -208,7 +214,7 @@ class Posterior(ABC):
         grid (all by default), degC^2. ``gram`` is the spectral solver's precomputed
         :meth:`~fieldsense.gp.spectral.SpectralBasis.gram`; other solvers ignore it."""
         _, k1, var = self._grid_terms(area)
-        _, level_std = self.level() if self.summary.has_values else (self.mean, 0.0)
+        level_std = self.level_std()
         if level_std > 0:
             var = var + (1.0 - k1) ** 2 * level_std**2
         return float(np.mean(var[_mask(area, cells)]))

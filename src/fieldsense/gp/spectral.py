@@ -392,7 +392,7 @@ class SpectralPosterior(Posterior):
         mask = np.ones(area.shape, dtype=bool) if cells is None else cells
         w = self.basis.gram(area, mask) if gram is None else gram
         var = float(np.vdot(self.sigma, w)) / int(mask.sum())
-        _, level_std = self.level() if self.summary.has_values else (self.mean, 0.0)
+        level_std = self.level_std()
         if level_std > 0:  # the mean level's share of Eq. 5
             _, k1 = self._grid_mean_terms(area)
             var += level_std**2 * float(np.mean((1.0 - k1[mask]) ** 2))

@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.viz import _extent, _pyplot
@@ -44,6 +46,16 @@ def rmse_figure(
     plt.close(fig)
 
 
+def std_limits(std: Array) -> tuple[float | None, float | None]:
+    """Colour limits (degC) of a std map: automatic, except for a (numerically) constant map,
+    which gets the fixed scale 0 to its value (auto-scaling a constant map blows its
+    rounding noise up into the whole colour bar)."""
+    lo, hi = float(np.nanmin(std)), float(np.nanmax(std))
+    if hi - lo > 1e-6 * max(abs(hi), 1.0):
+        return None, None
+    return 0.0, hi if hi > 0 else 1.0
+
+
 def trajectories_figure(
     path: Path, area: Area, static_std: Array, nodes: Array, paths: Mapping[str, Array], count: int
 ) -> None:
@@ -52,8 +64,11 @@ def trajectories_figure(
     fig, axes = plt.subplots(
         1, len(paths), figsize=(4.4 * len(paths), 4.0), constrained_layout=True, squeeze=False
     )
+    vmin, vmax = std_limits(static_std)
     for ax, (name, xyz) in zip(axes[0], paths.items(), strict=True):
-        im = ax.imshow(static_std, origin="lower", extent=_extent(area), cmap="viridis")
+        im = ax.imshow(
+            static_std, origin="lower", extent=_extent(area), cmap="viridis", vmin=vmin, vmax=vmax
+        )
         ax.plot(xyz[:, 0], xyz[:, 1], color="white", lw=1.0)
         ax.plot(xyz[0, 0], xyz[0, 1], "o", color="white", ms=5, label="start")
         if len(nodes):
