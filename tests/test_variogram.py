@@ -301,7 +301,7 @@ def test_command_writes_the_best_fit_as_the_field_table(
         "range": best.range,
         "nugget": best.nugget,
         "mean": pytest.approx(float(np.nanmean(fields)), rel=1e-14),
-        "estimate_mean": True,
+        "mean_std": math.inf,  # GLS, as the old estimate_mean = true
     }
     cfg = load(out)  # the other commands read it
     assert (cfg.field.model, cfg.field.range) == (best.model, best.range)

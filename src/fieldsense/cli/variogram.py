@@ -4,7 +4,7 @@ Reads gridded fields (NetCDF, DESIGN section 9; NaN cells are no data), pools th
 empirical semivariogram (:func:`fieldsense.calibration.variogram.empirical_variogram`), fits every
 covariance model by weighted least squares (:func:`fieldsense.calibration.variogram.fit_models`) and
 writes the best as the ``[field]`` table the other commands read, with ``mean`` the pooled
-mean of the fields and ``estimate_mean = true``; a comment block above it lists every
+mean of the fields and ``mean_std = inf`` (the GLS mean); a comment block above it lists every
 model's fit and residual. The fields must share one regular grid (the first file's).
 """
 
@@ -188,7 +188,7 @@ def render(
         f"range = {best.range!r}",
         f"nugget = {best.nugget!r}",
         f"mean = {vario.mean!r}",
-        "estimate_mean = true",
+        "mean_std = inf",
         "",
     ]
     return "\n".join(lines)

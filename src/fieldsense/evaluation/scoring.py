@@ -24,8 +24,8 @@ Definitions and decisions
   time. The estimate at ``tau`` uses every static reading and the mobile readings taken at or
   before ``tau`` (within 1 ns); ``t_s = tau - start``.
 - **RMSE** ``sqrt(mean over cells (mean - truth)^2)`` on the area's grid (degC), the mean
-  being the posterior mean of the smooth field (with the GLS mean level when
-  ``field.estimate_mean``). Cells where the truth is NaN (a mosaic's uncovered cells) are
+  being the posterior mean of the smooth field (with the constant mean's posterior level
+  under its ``field.mean_std`` prior). Cells where the truth is NaN (a mosaic's uncovered cells) are
   left out of the RMSE and of ``mean_std``, and are NaN in ``error``.
 - **mean_std** is the posterior std averaged over the scored cells in the quadratic sense,
   ``sqrt(mean over cells std^2)`` (degC), ``std`` including the mean level's uncertainty as
