@@ -125,7 +125,7 @@ def test_final_rmse_equals_one_posterior_on_all_readings(
     np.testing.assert_allclose(score.error, score.estimate.mean - flight.truth, rtol=0, atol=0)
 
 
-@pytest.mark.parametrize("tau", [0.0, 7.0, 13.0])
+@pytest.mark.parametrize("tau", [0.0, 7.0, 12.0])  # within the grid flight (ends at 12.3 s)
 def test_rmse_over_time_equals_independent_recomputations(
     flight: Flight, score: FlightScore, tau: float
 ) -> None:
