@@ -125,7 +125,7 @@ def _sweep(args: argparse.Namespace, cfg: Any, out: Path) -> int:
             cfg.study.runs,
             workers=args.workers,
             scheduler=args.scheduler,
-            progress=None if args.quiet else print_progress(),
+            progress=None if args.quiet else print_progress,
             announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
         )
     except StudyInterruptedError as exc:

@@ -125,10 +125,11 @@ def run_sweep(
     runs: int,
     workers: int | None = None,
     scheduler: str | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[], Callable[[int, int], None]] | None = None,
     announce: Callable[[str], None] | None = None,
 ) -> list[tuple[tuple[Any, ...], Config, Results]]:
-    """Run (or resume) every point's study; their results in the order of :func:`points`."""
+    """Run (or resume) every point's study; their results in the order of :func:`points`.
+    ``progress`` makes each point's progress callback."""
     done = []
     todo = points(cfg, axes)
     for k, (combo, pcfg) in enumerate(todo):
@@ -138,7 +139,7 @@ def run_sweep(
             )
             announce(f"sweep point {k + 1}/{len(todo)}: {where}")
         folder = point_dir(out, axes, combo)
-        store = run_tasks(pcfg, folder, runs, workers, scheduler, progress)
+        store = run_tasks(pcfg, folder, runs, workers, scheduler, progress() if progress else None)
         done.append((combo, pcfg, collect(pcfg, store, runs)))
     return done
 
