@@ -195,7 +195,7 @@ class Posterior(ABC):
         is what plans are judged by: e.g. the static network's uncertainty map.
         """
         _, _, var = self._grid_terms(area)
-        return np.sqrt(np.maximum(var, 0.0))
+        return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
 
     def _grid_mean_terms(self, area: Area) -> tuple[Array, Array]:
         """``k' C^-1 u`` and ``k' C^-1 1`` on the grid (solvers may skip the variance)."""

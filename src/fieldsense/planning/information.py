@@ -128,7 +128,7 @@ def mi_gain(post: Posterior, post_all: Posterior, candidates: Readings, lattice:
     excluded = lattice.excluded(candidates.footprint.centres())
     var_a = post.reading_variance(candidates.footprint, candidates.noise_var)
     var_s = conditional_variance_without(post_all, candidates, lattice, excluded)
-    return 0.5 * (np.log(var_a) - np.log(var_s))
+    return np.asarray(0.5 * (np.log(var_a) - np.log(var_s)), dtype=np.float64)
 
 
 TIE_NATS = 1e-6
