@@ -329,7 +329,8 @@ def _single_thread_blas() -> AbstractContextManager[object]:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - the pool's environment variables apply instead
         return nullcontext()
-    return threadpool_limits(1)
+    limits: AbstractContextManager[object] = threadpool_limits(1)
+    return limits
 
 
 def config_text(cfg: Config) -> str:

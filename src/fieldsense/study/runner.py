@@ -225,7 +225,7 @@ def _connect(address: str) -> Any:
             "--scheduler needs Dask distributed: pip install 'fieldsense[distributed]'"
         ) from None
     try:
-        return Client(address, timeout="10s")
+        return Client(address, timeout="10s")  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"--scheduler {address}: cannot connect ({exc})") from None
 
@@ -238,7 +238,7 @@ def _dask(
 
     try:
         futures = {client.submit(run_task, text, t, pure=False): t for t in todo}
-        for fut in as_completed(futures):
+        for fut in as_completed(futures):  # type: ignore[no-untyped-call]
             yield futures[fut], fut.result()
     finally:
         client.close()
