@@ -103,3 +103,15 @@ def test_bad_sweeps_fail_with_one_line(
     assert len(err.splitlines()) == 1, err
     assert names in err, err
     assert not (out / "results.nc").exists()
+
+
+def test_one_swept_key_keeps_its_values_as_the_coordinate(tmp_path: Path) -> None:
+    cfg = _write(
+        tmp_path, "small.toml", SMALL.replace("static_counts = [2]", "static_counts = [0]")
+    )
+    out = tmp_path / "one"
+    args = ["simulate", str(cfg), "--out", str(out), "--workers", "1", "--quiet"]
+    assert main([*args, "--sweep", "platform.budget_s=4,5"]) == 0
+    with xr.open_dataset(out / "results.nc") as ds:
+        assert ds["rmse"].dims[0] == "platform.budget_s"
+        np.testing.assert_array_equal(ds["platform.budget_s"].values, [4.0, 5.0])

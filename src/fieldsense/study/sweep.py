@@ -157,8 +157,11 @@ def sweep_dataset(
     shape = [len(a.values) for a in axes]
     stacked = xr.concat(parts, dim="point", coords="minimal", compat="override", join="outer")
     index = {a.name: ("point", [combo[i] for combo, _, _ in results]) for i, a in enumerate(axes)}
-    stacked = stacked.assign_coords(index).set_index(point=[a.name for a in axes])
-    ds = stacked.unstack("point") if len(axes) > 1 else stacked.swap_dims(point=axes[0].name)
+    stacked = stacked.assign_coords(index)
+    if len(axes) > 1:
+        ds = stacked.set_index(point=[a.name for a in axes]).unstack("point")
+    else:
+        ds = stacked.swap_dims(point=axes[0].name)
     ds = ds.transpose(*[a.name for a in axes], ...)
     assert [ds.sizes[a.name] for a in axes] == shape
     first = results[0]
