@@ -110,7 +110,7 @@ def _solve(
 ) -> tuple[Posterior, Estimate, Array]:
     xy, v = _problem(noise, dup, sill, a)
     prior = make_prior(
-        Gaussian(sill, a), [0.0, 0.0], [SIDE, SIDE], mean=MU0, estimate_mean=True, method=method
+        Gaussian(sill, a), [0.0, 0.0], [SIDE, SIDE], mean=MU0, mean_std=math.inf, method=method
     )
     post = prior.condition(observe(PointSensor(noise), Poses.nadir(xy, 1.0), v))
     return post, post.predict_points(_points()), v
@@ -202,7 +202,7 @@ def test_issue_case_is_finite_and_each_solver_states_its_noise() -> None:
             [-0.2, -0.2],
             [2.2, 2.2],
             mean=MU0,
-            estimate_mean=True,
+            mean_std=math.inf,
             method=method,
         )
         return prior.condition(observe(sensor, Poses.nadir(xy, 1.8), v))
@@ -239,7 +239,7 @@ def test_identical_readings_at_tiny_noise(method: str) -> None:
     xy = np.full((n, 2), 0.5)
     v = 25.0 + 1e-12 * rng.standard_normal(n)
     prior = make_prior(
-        Gaussian(sill, 0.3), [0.0, 0.0], [SIDE, SIDE], mean=MU0, estimate_mean=True, method=method
+        Gaussian(sill, 0.3), [0.0, 0.0], [SIDE, SIDE], mean=MU0, mean_std=math.inf, method=method
     )
     post = prior.condition(observe(PointSensor(1e-12), Poses.nadir(xy, 1.0), v))
     try:

@@ -8,6 +8,7 @@ the true one must move toward the truth.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -86,7 +87,7 @@ def _prior_of(cfg: Config) -> Callable[[CovarianceModel, float], Posterior]:
     lower, upper = planning_extent(cfg)
 
     def prior(model: CovarianceModel, mean: float) -> Posterior:
-        return make_prior(model, lower, upper, mean=mean, estimate_mean=True)
+        return make_prior(model, lower, upper, mean=mean, mean_std=math.inf)
 
     return prior
 

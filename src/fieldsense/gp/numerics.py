@@ -165,7 +165,7 @@ def check_level(uu: float, u1: float, oo: float, fix: str = FIX) -> None:
     if not (oo > 0 and math.isfinite(oo) and math.isfinite(u1)):
         raise NumericalError(
             f"mean level: the GLS normal equation (1' C^-1 1) beta = 1' C^-1 u has "
-            f"1' C^-1 1 = {oo:.3g}; {fix}, or set [field] estimate_mean = false"
+            f"1' C^-1 1 = {oo:.3g}; {fix}, or give the mean a finite [field] mean_std"
         )
     if abs(u1 / oo) > math.sqrt(max(uu, 0.0) / oo) * (1.0 + _SLACK) + 1e-300:
         raise NumericalError(

@@ -284,7 +284,7 @@ class SpectralPosterior(Posterior):
     model: CovarianceModel
     basis: SpectralBasis
     mean: float = 0.0
-    estimate_mean: bool = False
+    mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     sigma: Array = field(default_factory=lambda: np.zeros((0, 0)))
     bu: Array = field(default_factory=lambda: np.zeros(0))
@@ -296,13 +296,11 @@ class SpectralPosterior(Posterior):
         model: CovarianceModel,
         basis: SpectralBasis,
         mean: float = 0.0,
-        estimate_mean: bool = False,
+        mean_std: float = 0.0,
     ) -> SpectralPosterior:
         """The unconditioned GP in ``basis``."""
         m = basis.size
-        return cls(
-            model, basis, mean, estimate_mean, Summary(), np.eye(m), np.zeros(m), np.zeros(m)
-        )
+        return cls(model, basis, mean, mean_std, Summary(), np.eye(m), np.zeros(m), np.zeros(m))
 
     def noise_floor(self) -> float:
         """``SPECTRAL_FLOOR`` times the measured kernel error times the sill (at least the
@@ -435,7 +433,7 @@ class SpectralPosterior(Posterior):
         mask = np.ones(area.shape, dtype=bool) if cells is None else cells
         w = self.basis.gram(area, mask) if gram is None else gram
         var = float(np.vdot(self.sigma, w)) / int(mask.sum())
-        _, level_std = self.level() if self.summary.has_values else (self.mean, 0.0)
+        level_std = self.level_std()
         if level_std > 0:  # the mean level's share of Eq. 5
             _, k1 = self._grid_mean_terms(area)
             var += level_std**2 * float(np.mean((1.0 - k1[mask]) ** 2))

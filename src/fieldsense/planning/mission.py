@@ -37,10 +37,12 @@ def make_planner(name: str) -> Planner:
         raise ValueError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}") from None
 
 
-def static_candidates(cfg: Config) -> Poses:
-    """Candidate static-node poses: nadir at ``static.height`` on the candidate lattice."""
+def static_candidates(cfg: Config, offset: tuple[float, float] = (0.0, 0.0)) -> Poses:
+    """Candidate static-node poses: nadir at ``static.height`` on the candidate lattice
+    (shifted by ``offset``, m)."""
     return Poses.nadir(
-        lattice_points(area_from_config(cfg), cfg.static.candidate_spacing), cfg.static.height
+        lattice_points(area_from_config(cfg), cfg.static.candidate_spacing, offset),
+        cfg.static.height,
     )
 
 
@@ -49,11 +51,12 @@ def place_static(
     count: int | None = None,
     prior: Posterior | None = None,
     progress: Progress | None = None,
+    offset: tuple[float, float] = (0.0, 0.0),
 ) -> Placement:
-    """Greedy-MI placement of ``count`` (default ``static.count``) static nodes;
-    ``progress(nodes placed, count)``."""
+    """Greedy-MI placement of ``count`` (default ``static.count``) static nodes over the
+    candidate lattice shifted by ``offset`` (m); ``progress(nodes placed, count)``."""
     prior = prior_from_config(cfg) if prior is None else prior
-    poses = static_candidates(cfg)
+    poses = static_candidates(cfg, offset)
     sensor = sensor_from_config(cfg)
     n = cfg.static.count if count is None else count
     return place(prior, poses, observe(sensor, poses), n, progress=progress)
@@ -69,7 +72,11 @@ def problem(cfg: Config, prior: Posterior) -> Problem:
     area = area_from_config(cfg)
     sensor = sensor_from_config(cfg)
     lattice = make_lattice(area, sensor, cfg.platform.height, cfg.static.candidate_spacing)
-    return Problem(area, cfg.platform, cfg.planner, sensor, prior, cfg.sensor.rate_hz, lattice)
+    box = cfg.study.score_region
+    score = ((box[0][0], box[0][1]), (box[1][0], box[1][1])) if box else None
+    return Problem(
+        area, cfg.platform, cfg.planner, sensor, prior, cfg.sensor.rate_hz, lattice, score
+    )
 
 
 @dataclass(frozen=True)

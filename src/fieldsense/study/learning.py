@@ -97,7 +97,7 @@ def learning_study(
             lower,
             upper,
             mean=mean,
-            estimate_mean=cfg.field.estimate_mean,
+            mean_std=cfg.field.mean_std,
             method=s.method,
             tolerance=s.tolerance,
             max_modes=s.max_modes,
