@@ -2,7 +2,7 @@
 
 Fits every covariance model's sill, range and white variance to the readings by maximum
 marginal likelihood (:mod:`fieldsense.calibration.fit`), with the mean profiled out (or
-known, when the configuration says ``estimate_mean = false``), and writes the best model by
+known, when the configuration says ``mean_std = 0``), and writes the best model by
 BIC as the ``[field]`` table, as ``fieldsense variogram`` does; a comment block lists every
 model side by side with its range interval. The readings are read as ``estimate`` reads
 them (CSV or flight logs; ``--nodes`` gives the static nodes' poses), with the configured
@@ -232,7 +232,7 @@ def render(
         f"range = {best.range!r}",
         f"nugget = {nugget!r}",
         f"mean = {best.mean!r}",
-        f"estimate_mean = {'true' if best.mean_se > 0 else 'false'}",
+        f"mean_std = {'inf' if best.mean_se > 0 else '0.0'}",
         "",
     ]
     return "\n".join(lines)
