@@ -92,7 +92,8 @@ def test_dense_likelihood_equals_the_posterior_chain_rule(name: str) -> None:
     nugget = white - 0.25  # white = nugget + noise_std^2
     for mean, estimate in ((None, True), (30.0, False)):
         e = DenseLikelihood(name, data, mean)(X)
-        post = DensePosterior(make_model(name, sill, a, nugget), 30.0, estimate)
+        tau = math.inf if estimate else 0.0
+        post = DensePosterior(make_model(name, sill, a, nugget), 30.0, tau)
         assert e.value == pytest.approx(
             post.condition(readings).log_marginal_likelihood(), abs=1e-8
         )
@@ -114,7 +115,7 @@ def test_spectral_likelihood_equals_the_spectral_posterior(name: str, tol: float
     scale = np.sqrt(np.maximum(model.spectral_density(fb.omega), 0.0))
     b = fb.basis
     basis = SpectralBasis(b.centre, b.half_width, b.modes, scale, 0.0, LOWER, UPPER)
-    post = SpectralPosterior.prior(model, basis, 30.0, True).condition(readings)
+    post = SpectralPosterior.prior(model, basis, 30.0, math.inf).condition(readings)
     e = SpectralLikelihood(name, group_repeats(readings), fb, None)(X)
     assert e.value == pytest.approx(post.log_marginal_likelihood(), rel=1e-10)
 

@@ -144,6 +144,14 @@ class Posterior(ABC):
     mean_std: float
     summary: Summary
 
+    def __post_init__(self) -> None:
+        # mean_std replaced a boolean estimate_mean: refuse a flag rather than read True as 1 degC
+        if isinstance(self.mean_std, bool) or not self.mean_std >= 0:
+            raise TypeError(
+                f"mean_std is the prior std of the constant mean (degC; 0 known, inf GLS), "
+                f"got {self.mean_std!r}"
+            )
+
     @property
     def estimate_mean(self) -> bool:
         """Whether the constant mean is estimated (``mean_std > 0``)."""
