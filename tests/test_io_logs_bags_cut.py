@@ -84,14 +84,14 @@ def test_bag_cut_before_any_message_is_refused(tmp_path: Path) -> None:
     assert "\n" not in str(err.value)
 
 
-def test_cut_sqlite_bag_is_refused_in_one_line(tmp_path: Path) -> None:
-    """rosbags reads SQLite through apsw: its errors are refusals too (no traceback)."""
+def test_sqlite_bag_cut_before_its_topics_is_refused_in_one_line(tmp_path: Path) -> None:
+    """A SQLite bag cut before its topics table (the fourth page rosbags writes) cannot be
+    salvaged (tests/test_io_logs_ros2_cut.py reads those cut later): one line, no traceback."""
     folder = flight.write_ros(tmp_path / "s", 2, POSE, "std_msgs/msg/Float64")
     (db,) = folder.glob("*.db3")
-    data = db.read_bytes()
     path = tmp_path / "c.db3"
-    path.write_bytes(data[: int(0.98 * len(data))])
-    with pytest.raises(InputError, match=r"c\.db3: not a readable ROS bag") as err:
+    path.write_bytes(db.read_bytes()[: 3 * 4096 + 100])
+    with pytest.raises(InputError, match=r"c\.db3: a ROS 2 SQLite bag whose schema") as err:
         read_log(path)
     assert "\n" not in str(err.value)
 

@@ -175,7 +175,7 @@ class LogReport:
                 f"rejected {self.rejected_samples}; t = 0 at log time {self.time_origin_s:.6f} s, "
                 f"clock offset {self.clock_offset_s:g} s"
             )
-        if self.dropped_bytes:
+        if self.dropped_bytes or self.damage:
             out.append(
                 f"  left out of the file: {self.dropped_bytes} bytes, {self.dropped_records} "
                 f"record{'s' * (self.dropped_records != 1)} (--strict-log refuses such a file)"

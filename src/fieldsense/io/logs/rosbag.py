@@ -114,10 +114,14 @@ def read_bag(path: Path, options: LogOptions, temperature: bool = True) -> LogSt
     except InputError:
         raise
     except (Reader1Error, AnyReaderError) as exc:
-        if not ros1 or not path.is_file():
+        if not path.is_file():
             raise _unreadable(path, exc) from None
+        if not ros1:
+            return _salvage2(path, options, store, temperature, exc)
         return _salvage(path, options, store, temperature, exc)
     except (*errors, *_apsw_errors()) as exc:
+        if not ros1 and path.is_file():
+            return _salvage2(path, options, store, temperature, exc)
         raise _unreadable(path, exc) from None
 
 
@@ -162,6 +166,45 @@ def _salvage(
         streams = _read(SalvageReader(salvage, store), path, options, "rosbag1", temperature)
     except (SerdeError, struct.error, KeyError, IndexError, ValueError) as err:
         raise _unreadable(path, err) from None
+    return replace(streams, damage=salvage.damage)
+
+
+def _salvage2(
+    path: Path, options: LogOptions, store: Any, temperature: bool, exc: Exception
+) -> LogStreams:
+    """A ROS 2 storage file ``rosbags`` refused: its whole records (:mod:`.mcap_salvage`,
+    :mod:`.db3_salvage`); refused as before when nothing in it is found damaged."""
+    from dataclasses import replace
+
+    from fieldsense.io.logs.mcap_salvage import Ros2SalvageReader
+
+    salvage: Any
+    if path.suffix == ".mcap":
+        from fieldsense.io.logs.mcap_salvage import MAGIC, Salvage
+
+        data = path.read_bytes()
+        if not data.startswith(MAGIC):
+            raise _unreadable(path, exc)
+        salvage = Salvage(data)
+    else:
+        from fieldsense.io.logs.db3_salvage import DbSalvage
+
+        salvage = DbSalvage(path)
+    if not salvage.connections:
+        raise _unreadable(path, exc)
+    problem = str(exc).strip().splitlines()
+    refusal = InputError(
+        f"{path}: damaged ROS 2 storage file ({problem[0] if problem else 'unreadable'}; "
+        f"{salvage.damage.where[0] if salvage.damage.where else 'damaged messages'}); "
+        "without --strict-log its whole records are read"
+    )
+    if options.strict and salvage.damage.where:
+        raise refusal
+    streams = _read(Ros2SalvageReader(salvage, store), path, options, "rosbag2", temperature)
+    if not salvage.damage.where:
+        raise _unreadable(path, exc)
+    if options.strict:
+        raise refusal
     return replace(streams, damage=salvage.damage)
 
 
