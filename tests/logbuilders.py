@@ -183,11 +183,12 @@ def write_bag(
     ros: int,
     topics: Mapping[str, tuple[str, Sequence[tuple[int, Any]]]],
     storage: str = "sqlite3",
+    compression: bool = False,
 ) -> Path:
     """Write ``{topic: (msgtype, [(receive time ns, message), ...])}`` with rosbags' writers.
 
     ``ros`` is 1 (a ``.bag`` file, Noetic types) or 2 (a bag folder, Humble types, storage
-    ``'sqlite3'`` or ``'mcap'``).
+    ``'sqlite3'`` or ``'mcap'``; ``compression``: zstd, per storage file's chunk for MCAP).
     """
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin
@@ -196,6 +197,10 @@ def write_bag(
     store = typestore(ros)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     writer: Any = Writer1(path) if ros == 1 else Writer2(path, version=9, storage_plugin=plugin)
+    if compression:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode
+
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     serialize = store.serialize_ros1 if ros == 1 else store.serialize_cdr
     with writer:
         items = []

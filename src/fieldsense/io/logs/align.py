@@ -256,8 +256,11 @@ def clean(stream: Stream, unit: bool) -> tuple[Ticks, Array, int]:
     """
     values = stream.values.reshape(stream.ticks.size, -1)
     good = np.all(np.isfinite(values), axis=1)
-    if unit:
-        good &= np.linalg.norm(np.where(good[:, None], values, 0.0), axis=1) > 0
+    if unit:  # zero, or so small or large that its square under- or overflows (damage)
+        v = np.where(good[:, None], values, 0.0)
+        top = np.max(np.abs(v), axis=1, initial=0.0)
+        norm = top * np.linalg.norm(v / np.where(top > 0, top, 1.0)[:, None], axis=1)
+        good &= (norm > 1e-150) & (norm < 1e150)
     ticks, values = stream.ticks[good], values[good]
     order = np.argsort(ticks, kind="stable")
     ticks, values = ticks[order], values[order]

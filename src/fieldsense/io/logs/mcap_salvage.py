@@ -169,7 +169,10 @@ class Salvage:
         what = "a cut-off last record" + (
             f" (in a chunk at byte {ofs}, whose {read} whole records were read)" if read else ""
         )
-        self.damage.add(start, len(data) - start, what, 1)
+        data_record = ofs + 9 > len(data) or data[ofs] in (SCHEMA, CHANNEL, MESSAGE, CHUNK)
+        if not data_record:
+            what = f"a cut-off last record (opcode {data[ofs]:#04x}: an index, no messages)"
+        self.damage.add(start, len(data) - start, what, int(data_record))
 
     def _take(self, op: int, body: bytes) -> None:
         if op == SCHEMA:
