@@ -229,3 +229,84 @@ def test_sqlite_with_a_damaged_page(tmp_path: Path, which: int) -> None:
     assert np.all(np.isin(table.value, flight.VALUES))
     with pytest.raises(InputError, match=r"d\.db3: damaged ROS 2 storage file"):
         read_log(path, LogOptions(strict=True))
+
+
+def test_mcap_chunk_failing_its_crc_is_left_out(tmp_path: Path) -> None:
+    """A chunk that carries its CRC-32 (rosbags writes 0, "none"; the CRC is put in here, as
+    zlib computes it over the chunk's records) and has one byte changed: no value of it is
+    trusted, so all its records are counted lost and none is read (the file is refused:
+    rosbags puts the schemas and channels in the chunk too)."""
+    import zlib
+
+    from fieldsense.io.logs.mcap_salvage import Salvage
+
+    data = bytearray(storage(tmp_path, "mcap").read_bytes())
+    ends = record_ends(bytes(data))
+    at = 8 + 9 + int.from_bytes(data[9:17], "little")  # the chunk
+    head = at + 9 + 28
+    records = head + 4 + int.from_bytes(data[head : head + 4], "little") + 8
+    data[head - 4 : head] = zlib.crc32(data[records : ends[-1]]).to_bytes(4, "little")
+    assert not Salvage(bytes(data)).damage  # with its right CRC the chunk is taken
+    data[(records + ends[-1]) // 2] ^= 0x01
+    salvage = Salvage(bytes(data))
+    assert salvage.walk.messages == []
+    assert salvage.damage.records == 129 + 62  # every message of the flight
+    assert salvage.damage.where[0] == (
+        f"{ends[-1] - at} bytes at byte {at}: a chunk whose CRC-32 fails, left out"
+    )
+    path = tmp_path / "x.mcap"
+    path.write_bytes(bytes(data[: ends[-1] + 9]))
+    with pytest.raises(InputError, match=r"x\.mcap: not a readable ROS bag .*CRC-32 fails"):
+        read_log(path)
+
+
+CONFIG = """\
+[area]
+size = [3.0, 3.0]
+resolution = 0.25
+flight_region = [[0.5, 0.5], [2.5, 2.5]]
+
+[platform]
+start = [1.5, 1.5]
+budget_s = 4.0
+decision_period_s = 1.0
+
+[static]
+count = 3
+candidate_spacing = 0.5
+"""
+
+
+def test_cli_reports_a_cut_mcap_and_strict_refuses(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from fieldsense.cli.main import main
+
+    config = tmp_path / "c.toml"
+    config.write_text(CONFIG, encoding="utf-8")
+    data = storage(tmp_path, "mcap").read_bytes()
+    ends = record_ends(data)
+    cut = ends[-1] - 5  # in the last message record
+    log = tmp_path / "f.mcap"
+    log.write_bytes(data[:cut])
+    out = tmp_path / "e.nc"
+    args = [str(a) for a in ("estimate", config, "--readings", log, "--out", out)]
+    assert main(args) == 0
+    printed = capsys.readouterr().out.splitlines()
+    line = f"  left out of the file: {cut - ends[-2]} bytes, 1 record"
+    assert f"{line} (--strict-log refuses such a file)" in printed
+    assert out.exists()
+    out.unlink()
+    assert main([*args, "--strict-log"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "f.mcap: damaged ROS 2 storage file" in err
+    assert not out.exists()
+
+
+def test_folder_of_a_cut_recording_names_its_storage_file(tmp_path: Path) -> None:
+    """rosbag2 writes metadata.yaml when a recording is closed: a cut one has none."""
+    file = storage(tmp_path, "mcap")
+    (file.parent / "metadata.yaml").unlink()
+    with pytest.raises(InputError, match=r"no metadata\.yaml; a recording cut off has none: "):
+        read_log(file.parent)

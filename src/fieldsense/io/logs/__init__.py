@@ -76,7 +76,9 @@ def log_format(path: Path) -> str:
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "rosbag2"
-        raise InputError(f"{path}: a folder but not a ROS 2 bag (no metadata.yaml)")
+        files = sorted([*path.glob("*.mcap"), *path.glob("*.db3")])
+        hint = f"; a recording cut off has none: name its storage file, {files[0]}" if files else ""
+        raise InputError(f"{path}: a folder but not a ROS 2 bag (no metadata.yaml{hint})")
     try:
         with path.open("rb") as fh:
             head = fh.read(16)

@@ -190,9 +190,11 @@ def _salvage2(
         from fieldsense.io.logs.db3_salvage import DbSalvage
 
         salvage = DbSalvage(path)
-    if not salvage.connections:
-        raise _unreadable(path, exc)
     problem = str(exc).strip().splitlines()
+    if not salvage.connections:
+        damage = f"; {salvage.damage.where[0]}" if salvage.damage.where else ""
+        first = problem[0] if problem else type(exc).__name__
+        raise InputError(f"{path}: not a readable ROS bag ({first}{damage})")
     refusal = InputError(
         f"{path}: damaged ROS 2 storage file ({problem[0] if problem else 'unreadable'}; "
         f"{salvage.damage.where[0] if salvage.damage.where else 'damaged messages'}); "
