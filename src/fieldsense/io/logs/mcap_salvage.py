@@ -22,7 +22,9 @@ Rules, as for ROS 1 bags (:mod:`fieldsense.io.logs.rosbag1_salvage`):
   resynchronised where :data:`~fieldsense.io.logs.resync.CHAIN` records follow, counted and
   reported with its byte offset (in a compressed chunk: the chunk's offset and the offset in
   its decompressed records).
-- A cut chunk is decompressed as far as it goes and its whole records are read.
+- A cut chunk is decompressed as far as it goes and its whole records are read; so is a
+  whole chunk whose compressed data stop decompressing (the uncompressed bytes missing are
+  reported). A chunk of another compression is left out and reported.
 - A whole chunk whose CRC-32 is given and does not match is left out with all its records
   (its damage cannot be placed, so none of its values is trusted).
 - Messages are decoded by ``rosbags``' CDR deserialiser (:class:`Ros2SalvageReader`); one
@@ -34,6 +36,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -208,11 +211,19 @@ class Salvage:
             return 0, -1
         inner = _decompress(compression, body[at + 8 :])
         plain = compression == ""
-        if not cut and crc and (inner is None or zlib.crc32(inner) != crc):
-            count = self._count_messages(inner or b"")
+        if inner is None:
+            what = f"a chunk compressed with {compression!r}, which is not read"
+            self.damage.add(where - 9, len(body) + 9, what, 1)
+            return 0, -1
+        if not cut and crc and zlib.crc32(inner) != crc:
+            count = self._count_messages(inner)
             self.damage.add(where - 9, len(body) + 9, "a chunk whose CRC-32 fails, left out", count)
             return 0, -1
-        inner = inner or b""
+        size = int.from_bytes(body[16:24], "little")
+        if not cut and not plain and len(inner) < size:
+            what = f"the decompressed records of a chunk ({compression}) whose data stop "
+            what += f"decompressing at {len(inner)} of {size} bytes; what came before is read"
+            self.damage.add(where - 9, size - len(inner), what, 1)
         base = where + at + 8
         count, ofs, step = 0, 0, self._step(inner)
         while ofs < len(inner):
@@ -309,7 +320,8 @@ class Ros2SalvageReader:
                 except (TypesysError, ValueError, KeyError, IndexError):
                     continue  # a damaged definition: its messages do not decode
         if types:
-            store.register(types)
+            with suppress(TypesysError):  # a clashing definition: its messages fail
+                store.register(types)
         self.topics = salvage.topics
         self.connections = salvage.connections
         self._decoded: Any = None
