@@ -5,8 +5,11 @@ Prints medians of several runs of :func:`fieldsense.io.logs.resync.dataflash_rec
 DataFlash log of 129,000 records (the test flight of ``tests/test_io_logs.py`` written 200
 times over by ``tests/logbuilders.py``) beside ``pymavlink``'s own index of the same file,
 and of :func:`~fieldsense.io.logs.resync.ulog_records` beside ``pyulog`` on any ULog files
-given (say pyulog's ``test/sample.ulg``). The scan is pure Python, single-threaded; BLAS
-threads are pinned to 1 and printed anyway.
+given (say pyulog's ``test/sample.ulg``). With ``--ros2``, the ROS 2 salvage readers
+(:mod:`fieldsense.io.logs.mcap_salvage`, :mod:`~fieldsense.io.logs.db3_salvage`) on the test
+flight's messages written 200 times over (38,200 messages, by ``rosbags``' writer) beside
+``rosbags``' own reading of every message of the same, undamaged files. The scan is pure
+Python, single-threaded; BLAS threads are pinned to 1 and printed anyway.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--ulog", type=Path, nargs="*", default=[])
+    parser.add_argument("--ros2", action="store_true")
     args = parser.parse_args()
     from pymavlink.DFReader import DFReader_binary
 
@@ -71,6 +75,49 @@ def main() -> None:
             scan = median_time(scan_it, args.repeats)
             parse = median_time(parse_it, args.repeats)
             print(f"ULog {ulog.name} {len(raw)} bytes: scan {scan:.2f} s, pyulog {parse:.2f} s")
+        if args.ros2:
+            ros2(args.repeats)
+
+
+def ros2(repeats: int) -> None:
+    """Time the ROS 2 salvage readers beside ``rosbags`` on a 38,200-message bag."""
+    from rosbags.highlevel import AnyReader
+
+    import logbuilders as lb
+    import test_io_logs as flight
+    from fieldsense.io.logs.db3_salvage import DbSalvage
+    from fieldsense.io.logs.mcap_salvage import Salvage
+
+    store = lb.typestore(2)
+    pose, temp = "geometry_msgs/msg/PoseStamped", "std_msgs/msg/Float64"
+    q = flight.wxyz(flight.enu_rotation(flight.POSE_US))
+    p = flight.positions(flight.POSE_US)
+    poses, temps = [], []
+    for k in range(200):
+        base = flight.BASE_NS + k * 2 * 10**9
+        for j, us in enumerate(flight.POSE_US):
+            t = base + int(us) * 1000
+            poses.append((t, lb.ros_pose(store, pose, t, p[j], q[j])))
+        for us, v in zip(flight.READ_US, flight.VALUES, strict=True):
+            t = base + int(us) * 1000
+            temps.append((t, lb.ros_temperature(store, temp, t, float(v))))
+    topics = {"/mocap": (pose, poses), "/ir": (temp, temps)}
+    with tempfile.TemporaryDirectory() as tmp:
+        for plugin in ("mcap", "sqlite3"):
+            folder = lb.write_bag(Path(tmp) / plugin, 2, topics, storage=plugin)
+            (file,) = (f for f in folder.iterdir() if f.suffix in (".mcap", ".db3"))
+
+            def salvage(file: Path = file) -> object:
+                return Salvage(file.read_bytes()) if file.suffix == ".mcap" else DbSalvage(file)
+
+            def read(file: Path = file) -> object:
+                with AnyReader([file], default_typestore=store) as reader:
+                    return sum(1 for _ in reader.messages())
+
+            scan = median_time(salvage, repeats)
+            whole = median_time(read, repeats)
+            size = file.stat().st_size
+            print(f"ROS 2 {plugin} {size} bytes: salvage {scan:.2f} s, rosbags {whole:.2f} s")
 
 
 if __name__ == "__main__":
