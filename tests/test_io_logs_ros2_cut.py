@@ -172,6 +172,30 @@ def test_cut_zstd_mcap_reads_what_decompresses(tmp_path: Path) -> None:
     assert report.dropped_records == 1
 
 
+def test_cut_mcap_of_two_chunks(tmp_path: Path) -> None:
+    """rosbags closes a chunk past 1 MiB: 1.9 MB of hexadecimal noise makes two. Cut in the
+    second, every whole message of both is read (the /ir bytes, 0x00 0x01 first, cannot
+    occur in the noise's hexadecimal text)."""
+    store = lb.typestore(2)
+    rng = np.random.default_rng(7)
+    text = store.types["std_msgs/msg/String"]
+    noise = [(flight.BASE_NS + int(t) * 1000, text(rng.bytes(15000).hex())) for t in flight.READ_US]
+    data = storage(tmp_path, "mcap", extra={"/noise": ("std_msgs/msg/String", noise)})
+    raw = data.read_bytes()
+    assert raw.count(b"\x06") >= 2
+    ir = mcap_ends(raw)
+    cut = int(0.7 * len(raw))
+    path = tmp_path / "t.mcap"
+    path.write_bytes(raw[:cut])
+    table, report = read_log(path, LOOSE)
+    assert report.read == sum(e <= cut for e in ir)
+    check_prefix(table, report.kept)
+    assert report.dropped_records == 1
+    assert report.damage[0].endswith("whole records were read)")
+    chunk = int(report.damage[0].split("in a chunk at byte ")[1].split(",")[0])
+    assert chunk > 2**20  # the second chunk
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_cut_sqlite_reads_every_whole_row(tmp_path: Path, seed: int) -> None:
     db = storage(tmp_path, "sqlite3")

@@ -46,6 +46,12 @@ MAGIC = b"\x89MCAP0\r\n"
 OPS = frozenset(range(0x01, 0x10))
 """The specification's opcodes: Header ... Data End."""
 SCHEMA, CHANNEL, MESSAGE, CHUNK, DATA_END = 0x03, 0x04, 0x05, 0x06, 0x0F
+NAMES = {
+    0x01: "Header", 0x02: "Footer", 0x07: "Message Index", 0x08: "Chunk Index",
+    0x09: "Attachment", 0x0A: "Attachment Index", 0x0B: "Statistics", 0x0C: "Metadata",
+    0x0D: "Metadata Index", 0x0E: "Summary Offset", 0x0F: "Data End",
+}  # fmt: skip
+"""The specification's names of the records that hold no messages."""
 PIECE = 1 << 12
 """Bytes fed to a decompressor at a time, so that a damaged stream gives what came before."""
 
@@ -174,7 +180,8 @@ class Salvage:
         )
         data_record = ofs + 9 > len(data) or data[ofs] in (SCHEMA, CHANNEL, MESSAGE, CHUNK)
         if not data_record:
-            what = f"a cut-off last record (opcode {data[ofs]:#04x}: an index, no messages)"
+            name = NAMES.get(data[ofs], f"opcode {data[ofs]:#04x}")
+            what = f"a cut-off last record ({name}, no messages in it)"
         self.damage.add(start, len(data) - start, what, int(data_record))
 
     def _take(self, op: int, body: bytes) -> None:
