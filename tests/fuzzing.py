@@ -283,3 +283,15 @@ def run(
         else:
             tally.accepted += 1
     return tally
+
+
+def assert_handled(name: str, seeds: dict[str, bytes], cases: int, tmp: Path) -> None:
+    """``cases`` mutations of target ``name``'s valid seed are each read or refused in one
+    line: the seed itself is accepted, no mutation is a finding, and some are refused (a
+    harness whose mutations never break a file could not fail)."""
+    target = TARGETS[name]
+    assert check(target, seeds[name], tmp / f"seed{target.suffix}")[0] == "accepted"
+    tally = run(target, seeds[name], list(seeds.values()), cases, 8, tmp)
+    assert tally.findings == [], f"{len(tally.findings)} findings: {tally.findings[:5]}"
+    assert tally.cases == cases
+    assert tally.refused > 0

@@ -36,9 +36,4 @@ def seeds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
 def test_mutated_logs_are_read_or_refused_in_one_line(
     name: str, seeds: dict[str, bytes], tmp_path: Path
 ) -> None:
-    target = fuzzing.TARGETS[name]
-    assert fuzzing.check(target, seeds[name], tmp_path / f"seed{target.suffix}")[0] == "accepted"
-    tally = fuzzing.run(target, seeds[name], list(seeds.values()), CASES[name], 8, tmp_path)
-    assert tally.findings == [], f"{len(tally.findings)} findings: {tally.findings[:5]}"
-    assert tally.cases == CASES[name]
-    assert tally.refused > 0  # the mutations do break files (a harness that cannot fail is none)
+    fuzzing.assert_handled(name, seeds, CASES[name], tmp_path)
