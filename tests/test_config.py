@@ -122,6 +122,7 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("testbed", "pose_noise_m"): [-0.002],  # >= 0
     ("testbed", "pose_noise_deg"): [-0.2],  # >= 0
     ("field", "mean_std"): [-1.0, NAN_STD],  # >= 0, or inf
+    ("field", "amplitude"): [[[1.0, 0.0]], [[1.0]] * 17],  # > 0, at most 16 x 16
     ("study", "layouts"): [0, -1],  # >= 1
 }
 # Keys any value of the right type suits, and keys whose range is a cross-key rule.
@@ -146,6 +147,11 @@ CROSS_KEY = {
 }
 
 NAN, INF = math.nan, math.inf  # TOML `nan` and `inf`: not finite, so no valid number
+
+
+GRIDS = {("field", "amplitude")}
+"""Keys holding a rectangular grid of numbers (default ``[]``)."""
+WRONG_GRIDS = ["1.0", 1.0, [1.0], [[1.0], [1.0, 2.0]], [[True]], [[NAN]], [["1.0"]], [[]]]
 
 
 def wrong_types(default: Any) -> list[Any]:
@@ -212,7 +218,7 @@ def assert_one_line_naming(exc: pytest.ExceptionInfo[ConfigError], *names: str) 
 BAD_VALUES = [
     pytest.param(table, key, value, id=f"{table}.{key}-type-{toml_literal(value)}")
     for table, key in KEYS
-    for value in wrong_types(default_value(table, key))
+    for value in (WRONG_GRIDS if (table, key) in GRIDS else wrong_types(default_value(table, key)))
     if not (key == "mean_std" and value == INF)  # inf is its GLS value (DESIGN section 3)
 ] + [
     pytest.param(table, key, value, id=f"{table}.{key}-range-{toml_literal(value)}")

@@ -109,6 +109,15 @@ class FieldConfig:
         ">= 0, or inf",
         _nonnegative,
     )
+    amplitude: tuple[tuple[float, ...], ...] = _key(
+        (),
+        "degC",
+        "nonstationary std of the smooth part at a (ky, kx) grid of control points evenly "
+        "over the area, corners included (replaces sill; [] = stationary)",
+        "grid",
+        "> 0, at most 16 x 16",
+        lambda v: len(v) <= 16 and all(len(r) <= 16 and all(x > 0 for x in r) for r in v),
+    )
 
     @property
     def estimate_mean(self) -> bool:
@@ -552,6 +561,14 @@ def _coerce(name: str, meta: Mapping[str, Any], value: Any) -> Any:
         ):
             raise fail("a non-empty list of integers" + (f" {rule}" if rule else ""))
         out = tuple(value)
+    elif kind == "grid":
+        rows = value if isinstance(value, list | tuple) else None
+        if rows is None or not all(
+            isinstance(r, list | tuple) and r and len(r) == len(rows[0]) and all(map(_is_number, r))
+            for r in rows
+        ):
+            raise fail("[] or a rectangular list of rows of numbers")
+        out = tuple(tuple(float(v) for v in r) for r in rows)
     elif kind == "optbox" and isinstance(value, list | tuple) and len(value) == 0:
         out = ()
     elif kind in ("box", "optbox"):

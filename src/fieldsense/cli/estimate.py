@@ -179,6 +179,13 @@ def estimate_from_files(
     lower, upper = extent([obs.footprint], area)
     order = np.argsort(table.t, kind="stable")
     prior = prior_from_config(cfg, lower, upper)
+    if cfg.field.amplitude:
+        ky, kx = len(cfg.field.amplitude), len(cfg.field.amplitude[0])
+        print(
+            f"fieldsense estimate: nonstationary amplitude on {ky} x {kx} control points "
+            f"([field] amplitude): the exact dense solver, {len(obs)} readings",
+            file=sys.stderr,
+        )
     note = prior.floor_note(cfg.sensor.noise_std)  # stated before the work, and in the file
     if note is not None:
         print(f"fieldsense estimate: {note}", file=sys.stderr)

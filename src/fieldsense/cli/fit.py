@@ -62,6 +62,15 @@ def add_parser(sub: Any) -> None:
         metavar=("LO", "HI"),
         help="search bounds of the range in m (default 0.02 and 2 times the area's larger side)",
     )
+    c.add_argument(
+        "--nonstationary",
+        type=int,
+        nargs=2,
+        metavar=("KY", "KX"),
+        help="also fit the best model with an amplitude on a KY x KX grid of control points "
+        "over the area (exact, dense; readings subsampled to its memory cap), and write it "
+        "as [field] amplitude when BIC prefers it",
+    )
     add_log_options(c)
     c.set_defaults(func=run)
 
@@ -99,6 +108,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.readings}: no model could be fitted ({'; '.join(skipped)})")
     best = min(fits, key=lambda f: f.bic)
     text = render(fits, best, problem, cfg.sensor.noise_std, args.readings, skipped)
+    if args.nonstationary is not None:
+        text = _nonstationary(args, cfg, best, problem, mean, text)
     with atomic_path(args.out) as tmp:
         tmp.write_text(text, encoding="utf-8")
     for note in notes(best, cfg.sensor.noise_std):
@@ -236,3 +247,64 @@ def render(
         "",
     ]
     return "\n".join(lines)
+
+
+def _nonstationary(
+    args: argparse.Namespace, cfg: Any, best: ModelFit, problem: Problem, mean: float | None,
+    text: str,
+) -> str:  # fmt: skip
+    """Fit ``best.model`` with an amplitude grid beside the stationary model; the output
+    text with the comparison, and with ``amplitude`` in ``[field]`` when BIC prefers it."""
+    import numpy as np
+
+    from fieldsense.calibration.nonstationary import compare, subset_size
+    from fieldsense.errors import InputError
+
+    ky, kx = args.nonstationary
+    if not (1 <= ky <= 16 and 1 <= kx <= 16):
+        raise InputError(f"--nonstationary: KY and KX must be in 1..16, got {ky} {kx}")
+    data = problem.data
+    keep = subset_size(data.footprint.weights.shape[1])
+    if len(data.values) > keep:
+        print(
+            f"note: the nonstationary fit is exact (dense): it uses a random {keep} of the "
+            f"{len(data.values)} distinct footprints, and so does its stationary twin"
+        )
+    upper = (float(cfg.area.size[0]), float(cfg.area.size[1]))
+    noise = cfg.sensor.noise_std**2
+    try:
+        cmp = compare(best.model, data, (0.0, 0.0), upper, (ky, kx), mean, noise)
+    except ValueError as exc:
+        raise InputError(f"{args.readings}: the nonstationary fit failed: {exc}") from None
+    rows = [("stationary", cmp.stationary), (f"amplitude {ky}x{kx}", cmp.nonstationary)]
+    lines = [
+        f"# nonstationary check of {best.model} on {cmp.used} of {cmp.total} footprints "
+        "(same code for both rows):",
+    ]
+    for label, f in rows:
+        line = (
+            f"{label:<16} range {f.range:7.4g} m  white {f.white:8.3g} degC^2  "
+            f"logL {f.loglik:11.3f}  BIC {f.bic:11.3f}  ({f.params} parameters)"
+        )
+        print(line)
+        lines.append(f"#   {line}")
+    verdict = (
+        f"BIC prefers the amplitude model by {-cmp.delta_bic:.1f}"
+        if cmp.delta_bic < 0
+        else f"BIC prefers the stationary model by {cmp.delta_bic:.1f}; no amplitude written"
+    )
+    print(verdict)
+    lines.append(f"#   {verdict}")
+    head, sep, table = text.partition("[field]")
+    if cmp.delta_bic >= 0:
+        return head + "\n".join(lines) + "\n\n" + sep + table
+    f = cmp.nonstationary
+    amp = np.exp(f.amplitude.log_values)
+    grid = "[" + ", ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in amp) + "]"
+    table = (
+        f'\nmodel = "{f.name}"\nsill = {f.amplitude.maximum**2!r}\nrange = {f.range!r}\n'
+        f"nugget = {max(f.white - noise, 0.0)!r}\nmean = {f.mean!r}\n"
+        f"mean_std = {'inf' if f.mean_se > 0 else '0.0'}\n"
+        f"amplitude = {grid}  # degC, rows along y; sill = the largest squared (unused)\n"
+    )
+    return head + "\n".join(lines) + "\n\n" + sep + table

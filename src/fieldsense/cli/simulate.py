@@ -77,6 +77,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--runs: must be an integer >= 1, got {args.runs}")
     if args.world == "testbed":
         return _testbed(args, cfg)
+    if cfg.field.amplitude:
+        raise InputError(
+            "config [field].amplitude: the simulated study draws stationary fields of "
+            "[field] sill; use it with estimate, plan or `simulate --world testbed`"
+        )
     if args.runs is not None:
         cfg = cfg.with_values(study={"runs": args.runs})
     if args.workers is not None and args.workers < 1:

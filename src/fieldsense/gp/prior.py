@@ -15,6 +15,7 @@ from fieldsense.config import Config, ConfigError
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel, make_model
 from fieldsense.gp.dense import DensePosterior
+from fieldsense.gp.modulated import Amplitude, ModulatedPosterior
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.sensing.sensors import InfraredSensor, PointSensor, Sensor
@@ -88,6 +89,8 @@ def prior_from_config(
     if lower is None or upper is None:
         lower, upper = planning_extent(cfg)
     f, s = cfg.field, cfg.solver
+    if f.amplitude:
+        return modulated_prior(cfg)
     return make_prior(
         model_from_config(cfg),
         lower,
@@ -98,3 +101,25 @@ def prior_from_config(
         tolerance=s.tolerance,
         max_modes=s.max_modes,
     )
+
+
+def amplitude_from_config(cfg: Config) -> Amplitude | None:
+    """The ``[field] amplitude`` surface over the area, or None for a stationary field."""
+    if not cfg.field.amplitude:
+        return None
+    values = np.log(np.asarray(cfg.field.amplitude, dtype=float))
+    return Amplitude((0.0, 0.0), (float(cfg.area.size[0]), float(cfg.area.size[1])), values)
+
+
+def modulated_prior(cfg: Config) -> ModulatedPosterior:
+    """The nonstationary prior of ``[field] amplitude`` (exact, dense; the sill is unused)."""
+    amp = amplitude_from_config(cfg)
+    if amp is None:
+        raise ValueError("[field] amplitude is empty: the field is stationary")
+    if cfg.solver.method == "spectral":
+        raise ConfigError(
+            "config [solver].method: 'spectral' serves stationary fields only; [field] "
+            "amplitude needs 'dense' or 'auto'"
+        )
+    f = cfg.field
+    return ModulatedPosterior.prior(f.model, f.range, amp, f.nugget, f.mean, f.mean_std)
