@@ -203,3 +203,15 @@ def test_cli_fit_writes_the_amplitude(tmp_path: Path, capsys: pytest.CaptureFixt
     assert isinstance(prior_from_config(loaded), ModulatedPosterior)
     assert main([*argv, "--nonstationary", "0", "2"]) == 2
     assert "--nonstationary" in capsys.readouterr().err
+    # estimate with the written model: announced, and the std follows the amplitude
+    model = tmp_path / "m2.toml"
+    model.write_text(out.read_text(encoding="utf-8") + '[sensor]\nkind = "point"\n')
+    nc = tmp_path / "map.nc"
+    assert main(["estimate", str(model), "--readings", str(csv), "--out", str(nc)]) == 0
+    assert "nonstationary amplitude on 2 x 2 control points" in capsys.readouterr().err
+    xr = pytest.importorskip("xarray")
+    with xr.open_dataset(nc) as ds:
+        std = ds["std"].values
+    assert np.median(std[: std.shape[0] // 4, : std.shape[1] // 4]) < np.median(
+        std[-std.shape[0] // 4 :, -std.shape[1] // 4 :]
+    )  # the low-amplitude corner (0.3 degC) is surer than the high one (4 degC)
