@@ -8,6 +8,7 @@ given. The table and key names are the public contract.
 from __future__ import annotations
 
 import dataclasses as dc
+import itertools
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -144,6 +145,11 @@ class SensorConfig:
     )
 
 
+MAX_DRONES = 16
+"""Most mobile nodes ``[platform] count`` allows (sequential greedy costs ``count`` decisions
+per period)."""
+
+
 @dataclass(frozen=True)
 class PlatformConfig:
     height: float = _key(1.8, "m", "above ground", "number", "in (0, 1e4]", _height)
@@ -157,6 +163,28 @@ class PlatformConfig:
         "number",
         "> 0",
         _positive,
+    )
+    count: int = _key(
+        1,
+        "",
+        "mobile nodes planned jointly, each with this speed and budget (docs/fleet.md)",
+        "int",
+        "in [1, 16]",
+        lambda v: 1 <= v <= MAX_DRONES,
+    )
+    starts: tuple[tuple[float, float], ...] = _key(
+        (),
+        "m",
+        "start (x, y) of each mobile node; [] = start for one, else spread across the region",
+        "points",
+    )
+    separation: float = _key(
+        0.5,
+        "m",
+        "least distance between two mobile nodes at any time",
+        "number",
+        "in [0, 1e4]",
+        lambda v: 0 <= v <= 1e4,
     )
 
 
@@ -455,6 +483,48 @@ def _check_geometry(cfg: Config) -> None:
         raise ConfigError(
             f"config [platform].start: must lie in [area].flight_region, got {[px, py]}"
         )
+    _check_starts(cfg)
+
+
+def fleet_starts(cfg: Config) -> tuple[tuple[float, float], ...]:
+    """Start ``(x, y)`` (m) of each of the ``[platform] count`` mobile nodes.
+
+    ``starts`` when given; else ``start`` for a single node, and for ``k > 1`` nodes the
+    centres of ``k`` equal strips of the flight region along x, at ``start``'s y.
+    """
+    p = cfg.platform
+    if p.starts:
+        return p.starts
+    if p.count == 1:
+        return (p.start,)
+    (x0, _), (x1, _) = cfg.area.flight_region
+    width = (x1 - x0) / p.count
+    return tuple((x0 + (i + 0.5) * width, p.start[1]) for i in range(p.count))
+
+
+def _check_starts(cfg: Config) -> None:
+    p = cfg.platform
+    (x0, y0), (x1, y1) = cfg.area.flight_region
+    if p.starts and len(p.starts) != p.count:
+        raise ConfigError(
+            f"config [platform].starts: must hold [platform].count = {p.count} pairs [x, y] "
+            f"(or be []), got {len(p.starts)}"
+        )
+    starts = fleet_starts(cfg)
+    for i, (px, py) in enumerate(starts):
+        if not (x0 - 1e-9 <= px <= x1 + 1e-9 and y0 - 1e-9 <= py <= y1 + 1e-9):
+            raise ConfigError(
+                f"config [platform].starts: start {i + 1} must lie in [area].flight_region, "
+                f"got {[px, py]}"
+            )
+    for i, j in itertools.combinations(range(len(starts)), 2):
+        d = math.dist(starts[i], starts[j])
+        if d < p.separation:
+            which = "starts" if p.starts else "count (its default starts)"
+            raise ConfigError(
+                f"config [platform].{which}: starts {i + 1} and {j + 1} are {d:.3g} m apart, "
+                f"closer than [platform].separation = {p.separation} m"
+            )
 
 
 T = TypeVar("T")
@@ -552,6 +622,13 @@ def _coerce(name: str, meta: Mapping[str, Any], value: Any) -> Any:
         ):
             raise fail("a non-empty list of integers" + (f" {rule}" if rule else ""))
         out = tuple(value)
+    elif kind == "points":
+        if not isinstance(value, list | tuple) or not all(
+            isinstance(c, list | tuple) and len(c) == 2 and all(_is_number(v) for v in c)
+            for c in value
+        ):
+            raise fail("a list of [x, y] pairs ([] for the default)")
+        out = tuple(tuple(float(v) for v in c) for c in value)
     elif kind == "optbox" and isinstance(value, list | tuple) and len(value) == 0:
         out = ()
     elif kind in ("box", "optbox"):

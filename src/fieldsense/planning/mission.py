@@ -10,14 +10,18 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from fieldsense._typing import Array, Progress
-from fieldsense.config import Config
+from fieldsense.config import Config, fleet_starts
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import area_from_config, prior_from_config, sensor_from_config
 from fieldsense.planning.lattice import lattice_points, make_lattice
 from fieldsense.planning.placement import Placement, place
 from fieldsense.planning.planners.base import Plan, Planner, Problem
+from fieldsense.planning.planners.fleet import FleetGreedy, FleetGrid, FleetPlan
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.sensing.readings import Readings, observe
@@ -27,6 +31,14 @@ PLANNERS: dict[str, Callable[[], Planner]] = {
     "entropy": lambda: GreedyPlanner("entropy"),
     "mi": lambda: GreedyPlanner("mi"),
 }
+
+
+FLEET_PLANNERS: dict[str, Callable[[], FleetGreedy | FleetGrid]] = {
+    "grid": FleetGrid,
+    "entropy": lambda: FleetGreedy("entropy"),
+    "mi": lambda: FleetGreedy("mi"),
+}
+"""The planners that plan several drones jointly (``[platform] count > 1``)."""
 
 
 def make_planner(name: str) -> Planner:
@@ -81,13 +93,22 @@ def problem(cfg: Config, prior: Posterior) -> Problem:
 
 @dataclass(frozen=True)
 class Mission:
-    """A planned mission: static nodes, the mobile plan, and the readings it will take."""
+    """A planned mission: static nodes, the mobile plans, and the readings they will take.
+
+    ``plan`` is the first drone's (the only one's with ``[platform] count = 1``); ``plans``
+    every drone's; ``times`` and ``mobile`` are every drone's readings in time order, and
+    ``drone`` the index of the drone taking each; ``holds`` counts the joint planner's
+    decisions held still to keep the separation.
+    """
 
     placement: Placement | None
     static: Readings
     plan: Plan
     times: Array
     mobile: Readings
+    plans: tuple[Plan, ...] = ()
+    drone: NDArray[np.intp] | None = None
+    holds: int = 0
 
 
 def plan_mission(
@@ -117,12 +138,42 @@ def plan_mission(
         if progress is not None:
             progress(placing + done, placing + total)
 
-    plan = make_planner(planner).plan(prob, progress=decided)
-    times, mobile = plan.readings(prob.sensor, prob.rate)
-    return Mission(placement, static, plan, times, mobile)
+    fleet = plan_fleet(cfg, prob, planner, progress=decided)
+    times, drone, mobile = fleet_readings(fleet, prob)
+    return Mission(
+        placement, static, fleet.plans[0], times, mobile, fleet.plans, drone, fleet.holds
+    )
+
+
+def plan_fleet(
+    cfg: Config, prob: Problem, planner: str, progress: Progress | None = None
+) -> FleetPlan:
+    """The ``[platform] count`` drones' plans for ``prob``: the single-drone planner itself
+    for one drone, else the joint planner (:mod:`fieldsense.planning.planners.fleet`)."""
+    p = cfg.platform
+    if p.count == 1:
+        return FleetPlan((make_planner(planner).plan(prob, progress=progress),))
+    if planner not in FLEET_PLANNERS:
+        make_planner(planner)  # an unknown name is refused as such
+        raise ValueError(
+            f"planner {planner!r} plans one drone; with [platform] count = {p.count} choose "
+            f"from {sorted(FLEET_PLANNERS)}"
+        )
+    joint = FLEET_PLANNERS[planner]()
+    return joint.plan(prob, fleet_starts(cfg), p.separation, progress=progress)
+
+
+def fleet_readings(fleet: FleetPlan, prob: Problem) -> tuple[Array, NDArray[np.intp], Readings]:
+    """Reading times (s), drone index and readings of every drone, in time order (for one
+    drone exactly :meth:`Plan.readings`)."""
+    if len(fleet.plans) == 1:
+        times, mobile = fleet.plans[0].readings(prob.sensor, prob.rate)
+        return times, np.zeros(len(times), dtype=np.intp), mobile
+    return fleet.readings(prob.sensor, prob.rate)
 
 
 def _decisions(cfg: Config) -> int:
-    """Decisions of a greedy planner over the budget (the grid planner makes none)."""
+    """Decisions of the greedy planners over the budget, every drone's counted (the grid
+    planner makes none)."""
     p = cfg.platform
-    return math.ceil(p.budget_s / p.decision_period_s - 1e-9)
+    return p.count * math.ceil(p.budget_s / p.decision_period_s - 1e-9)
