@@ -31,6 +31,7 @@ from fieldsense.calibration.fit import (
     Problem,
     _minimise,
     _use_spectral,
+    default_bounds,
     refit,
 )
 from fieldsense.calibration.likelihood import Grouped, SpectralLikelihood, fit_basis, group_repeats
@@ -161,3 +162,26 @@ def fitted_model(state: LearnerState, noise_var: float) -> CovarianceModel:
     """The current estimate as a covariance model (nugget = white - noise variance, >= 0)."""
     f = state.fit
     return make_model(f.model, f.sill, f.range, max(f.white - noise_var, 0.0))
+
+
+def fit_once(
+    model: CovarianceModel,
+    noise_var: float,
+    mean: float,
+    lower: Array,
+    upper: Array,
+    side: float,
+    readings: Readings,
+    known_mean: bool,
+) -> LearnerState:
+    """One refit of ``model`` from ``readings`` (with values), set up as the learning
+    study's flights set up their learner (``fieldsense plan --from-log`` with ``learn =
+    true``): started at ``model``, its sill within a factor 100 either way, the range within
+    :func:`~fieldsense.calibration.fit.default_bounds` for the area's larger side ``side``
+    (m), the likelihood over the rectangle ``[lower, upper]`` (m), the mean ``mean`` (degC)
+    kept when ``known_mean``. :func:`fitted_model` gives the fitted model."""
+    bounds = default_bounds(np.zeros(2), side, noise_var)
+    bounds = replace(bounds, sill=(model.sill / 100, model.sill * 100))
+    opts = FitOptions(restarts=1, errors=False, mean=mean if known_mean else None)
+    state = start(model, noise_var, mean, lower, upper, bounds, side, opts)
+    return learn(state, readings)

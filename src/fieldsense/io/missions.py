@@ -63,6 +63,9 @@ Decisions
   above the WGS 84 ellipsoid (as RFC 7946 asks) if ``alt_m`` was. A single waypoint gives no
   ``LineString`` (RFC 7946 needs two positions). Points carry ``index``, ``t_s``, ``x_m``,
   ``y_m``, ``z_m``.
+- **Several drones** (:func:`write_fleet`): one file per drone, ``NAME.drone1.EXT`` ...
+  (the name given for a single drone); every drone's waypoints are checked (and its mission
+  items built) before the first file is written.
 - Refused with one line naming the file: waypoints that are not ``t (n,)`` and ``xyz (n, 3)``
   finite with ``n >= 1``, times that decrease, heights below the ground, an unknown format,
   and a geodetic format without an origin (``--origin LAT,LON,ALT``).
@@ -90,9 +93,11 @@ __all__ = [
     "MissionItem",
     "MissionOptions",
     "check_target",
+    "drone_path",
     "mission_format",
     "mission_items",
     "parse_origin",
+    "write_fleet",
     "write_mission",
 ]
 
@@ -261,6 +266,39 @@ def write_mission(
         text = _dumps(_plan(items, origin, opts)) if fmt == "plan" else _wpl(items, origin)
     atomic_write_text(path, text)
     return fmt
+
+
+def drone_path(path: PathLike, drone: int, count: int) -> Path:
+    """The file of drone ``drone`` (0-based) of ``count``: ``path`` itself for one drone,
+    else ``NAME.drone<drone + 1>.EXT`` beside it (``mi.plan`` -> ``mi.drone2.plan``)."""
+    p = Path(path)
+    if count == 1:
+        return p
+    return p.with_name(f"{p.stem}.drone{drone + 1}{p.suffix}")
+
+
+def write_fleet(
+    path: PathLike,
+    plans: Sequence[Any],
+    origin: GeodeticOrigin | None = None,
+    format: str | None = None,
+    *,
+    options: MissionOptions | None = None,
+) -> list[Path]:
+    """Write each plan (objects with ``t (n,)`` and ``path (n, 3)``) as a mission file,
+    named by :func:`drone_path`; every plan is checked before the first file is written.
+    Returns the files written."""
+    fmt = check_target(path, format, origin)
+    targets = [drone_path(path, k, len(plans)) for k in range(len(plans))]
+    opts = options or MissionOptions()
+    for target, plan in zip(targets, plans, strict=True):
+        times, points = _checked(target, plan.t, plan.path)
+        if fmt in GEODETIC and fmt != "geojson":
+            assert origin is not None
+            mission_items(times, points, origin, opts, where=str(target))
+    for target, plan in zip(targets, plans, strict=True):
+        write_mission(target, plan.t, plan.path, origin, fmt, options=opts)
+    return targets
 
 
 def _checked(path: PathLike, t: ArrayLike, xyz: ArrayLike) -> tuple[Array, Array]:

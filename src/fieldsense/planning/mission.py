@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from fieldsense._typing import Array, Progress
 from fieldsense.config import Config, fleet_starts
 from fieldsense.geometry.poses import Poses
+from fieldsense.gp.fusion import condition_in_chunks
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import area_from_config, prior_from_config, sensor_from_config
 from fieldsense.planning.lattice import lattice_points, make_lattice
@@ -112,14 +113,23 @@ class Mission:
 
 
 def plan_mission(
-    cfg: Config, planner: str, nodes: Poses | None = None, progress: Progress | None = None
+    cfg: Config,
+    planner: str,
+    nodes: Poses | None = None,
+    progress: Progress | None = None,
+    *,
+    prior: Posterior | None = None,
+    flown: Readings | None = None,
 ) -> Mission:
     """Place static nodes (or take ``nodes``), then plan the mobile path.
 
     ``progress(steps done, steps)``: the steps are the nodes to place, then the planner's
-    decisions.
+    decisions. ``prior``: the GP to plan with (default: the configuration's; static nodes
+    are placed with the configuration's either way, as they were before the flight);
+    ``flown``: readings already taken, conditioned on before planning (with ``[platform]
+    start`` and ``budget_s`` where the flight stands: ``fieldsense plan --from-log``).
     """
-    prior = prior_from_config(cfg)
+    base = prior_from_config(cfg)
     placement = None
     placing = 0
     if nodes is None:
@@ -129,10 +139,13 @@ def plan_mission(
             if progress is not None:
                 progress(done, total + _decisions(cfg))
 
-        placement = place_static(cfg, prior=prior, progress=placed)
+        placement = place_static(cfg, prior=base, progress=placed)
         nodes = placement.poses
     static = static_readings(cfg, nodes)
-    prob = problem(cfg, prior.condition(static))
+    post = (base if prior is None else prior).condition(static)
+    if flown is not None:
+        post = condition_in_chunks(post, flown)
+    prob = problem(cfg, post)
 
     def decided(done: int, total: int) -> None:
         if progress is not None:

@@ -45,7 +45,13 @@ from fieldsense.gp.fields import GridSampler
 from fieldsense.gp.posterior import Posterior, mean_shift
 from fieldsense.gp.prior import area_from_config, model_from_config, prior_from_config
 from fieldsense.gp.spectral import Gain, SpectralPosterior
-from fieldsense.planning.mission import make_planner, place_static, problem, static_readings
+from fieldsense.planning.mission import (
+    fleet_readings,
+    place_static,
+    plan_fleet,
+    problem,
+    static_readings,
+)
 from fieldsense.planning.placement import Placement
 from fieldsense.planning.planners.base import Plan
 from fieldsense.sensing.readings import Readings, sampling_matrix
@@ -79,6 +85,7 @@ class Cell:
     gains: tuple[Gain, ...] | None  # one per step (spectral solver), else None
     m1: Array | None  # (T, M) Sigma b_1 after each step
     oo: Array | None  # (T,) 1' C^-1 1 after each step
+    plans: tuple[Plan, ...] = ()  # every drone's plan ([platform] count); plan is the first
 
 
 def steps_of(cfg: Config) -> Array:
@@ -153,8 +160,8 @@ def _prepare(text: str, static: int, planner: str, layout: int) -> Cell:
     prior = prior_from_config(cfg)
     s_read = static_readings(cfg, placement.poses)
     prob = problem(cfg, prior.condition(s_read))
-    plan = make_planner(planner).plan(prob)
-    times, mobile = plan.readings(prob.sensor, prob.rate)
+    fleet = plan_fleet(cfg, prob, planner)
+    times, _, mobile = fleet_readings(fleet, prob)
     steps = steps_of(cfg)
     readings = Readings.concat([s_read, mobile])
     bounds = len(s_read) + np.searchsorted(times, steps + 1e-9, side="right")
@@ -164,7 +171,7 @@ def _prepare(text: str, static: int, planner: str, layout: int) -> Cell:
         planner,
         layout,
         placement,
-        plan,
+        fleet.plans[0],
         steps,
         readings,
         bounds,
@@ -173,6 +180,7 @@ def _prepare(text: str, static: int, planner: str, layout: int) -> Cell:
         gains,
         m1,
         oo,
+        fleet.plans,
     )
 
 
