@@ -123,6 +123,8 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("testbed", "pose_noise_deg"): [-0.2],  # >= 0
     ("field", "mean_std"): [-1.0, NAN_STD],  # >= 0, or inf
     ("study", "layouts"): [0, -1],  # >= 1
+    ("platform", "count"): [0, 17, -1],  # in [1, 16]
+    ("platform", "separation"): [-0.1, 1e5],  # in [0, 1e4]
 }
 # Keys any value of the right type suits, and keys whose range is a cross-key rule.
 NO_RULE = {("field", "mean"), ("planner", "learn")} | {
@@ -141,6 +143,7 @@ NO_RULE = {("field", "mean"), ("planner", "learn")} | {
 CROSS_KEY = {
     ("area", "flight_region"),
     ("platform", "start"),
+    ("platform", "starts"),  # as many as count, in the flight region, separation apart
     ("study", "score_region"),
     ("testbed", "hottest_c"),
 }
@@ -209,10 +212,26 @@ def assert_one_line_naming(exc: pytest.ExceptionInfo[ConfigError], *names: str) 
         assert name in message, message
 
 
+# [platform].starts is a list of [x, y] pairs (default []): one pair is a valid list for the
+# default count = 1, so its wrong types are its own.
+POINTS = ("platform", "starts")
+POINTS_WRONG: list[Any] = [
+    "0.5",
+    0.5,
+    [0.5, 0.5],
+    [[0.5, 0.5, 0.5]],
+    [[True, 0.5]],
+    [[0.5, NAN]],
+    [["0.5", 0.5]],
+    [[0.5, 0.5], [3.5, 3.5]],  # right type, but two starts for count = 1
+]
+
 BAD_VALUES = [
     pytest.param(table, key, value, id=f"{table}.{key}-type-{toml_literal(value)}")
     for table, key in KEYS
-    for value in wrong_types(default_value(table, key))
+    for value in (
+        POINTS_WRONG if (table, key) == POINTS else wrong_types(default_value(table, key))
+    )
     if not (key == "mean_std" and value == INF)  # inf is its GLS value (DESIGN section 3)
 ] + [
     pytest.param(table, key, value, id=f"{table}.{key}-range-{toml_literal(value)}")
@@ -390,6 +409,13 @@ def test_unknown_table_and_key_are_refused_naming_them() -> None:
         ("[study]\nscore_region = [[0.0, 0.0]]", "[study].score_region"),
         ("[study]\nruns = 4\nlayouts = 5", "[study].layouts"),
         ("[platform]\nstart = [2.0, 4.1]", "[platform].start"),
+        # starts: as many as count, inside the flight region, at least separation apart
+        ("[platform]\ncount = 2\nstarts = [[1.0, 1.0]]", "[platform].starts"),
+        ("[platform]\ncount = 2\nstarts = [[1.0, 1.0], [4.5, 1.0]]", "[platform].starts"),
+        ("[platform]\ncount = 2\nstarts = [[1.0, 1.0], [1.3, 1.4]]", "[platform].starts"),
+        ("[platform]\nstarts = [1.0, 1.0]", "[platform].starts"),
+        # 16 default starts across 4 m are 0.25 m apart, below the default 0.5 m
+        ("[platform]\ncount = 16", "[platform].count"),
         # 4 m / 0.3 m = 13.33 cells; 4 m / 4 m = 1 cell (at least 2 needed)
         ("[area]\nresolution = 0.3", "[area].resolution"),
         ("[area]\nresolution = 4.0\nflight_region = [[0.0, 0.0], [4.0, 4.0]]", "[area].resolution"),

@@ -507,8 +507,8 @@ def _check_starts(cfg: Config) -> None:
     (x0, y0), (x1, y1) = cfg.area.flight_region
     if p.starts and len(p.starts) != p.count:
         raise ConfigError(
-            f"config [platform].starts: must hold [platform].count = {p.count} pairs [x, y] "
-            f"(or be []), got {len(p.starts)}"
+            f"config [platform].starts: must be [] or {p.count} pairs [x, y] "
+            f"([platform].count), got {len(p.starts)}"
         )
     starts = fleet_starts(cfg)
     for i, (px, py) in enumerate(starts):

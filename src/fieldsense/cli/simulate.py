@@ -56,6 +56,12 @@ def add_parser(sub: Any) -> None:
         "dimension per swept key, every point uses the same seeds, and best_planner.png "
         "shows which planner ends best over the (first two) swept keys",
     )
+    c.add_argument(
+        "--drones",
+        metavar="K1,K2,...",
+        help="compare fleets of K drones at equal total flight time: [platform] count = K "
+        "and budget_s / K each (docs/fleet.md); writes fleet.csv and fleet.png",
+    )
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=run)
 
@@ -87,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: exists and is not a folder")
     if cfg.planner.learn:
         return _learning(cfg, out, runs, args.quiet)
+    if args.drones is not None:
+        if args.sweep:
+            raise InputError("--drones: give --drones or --sweep, not both")
+        return _fleet(args, cfg, out)
     if args.sweep:
         return _sweep(args, cfg, out)
     tic = time.perf_counter()
@@ -248,4 +258,45 @@ def _sweep(args: argparse.Namespace, cfg: Any, out: Path) -> int:
     for (claim, static), (yes, total) in sorted(tally.items()):
         count = f" ({static} static)" if static else ""
         print(f"claim {claim}{count}: confirmed at {yes} of {total} points")
+    return 0
+
+
+def _fleet(args: argparse.Namespace, cfg: Any, out: Path) -> int:
+    """``--drones``: every fleet's study, then the table and figure (fieldsense.study.fleet)."""
+    from fieldsense.study.fleet import (
+        fleet_figure,
+        fleet_lines,
+        fleet_rows,
+        parse_drones,
+        run_fleet,
+    )
+    from fieldsense.study.report import write_csv
+    from fieldsense.study.runner import StudyInterruptedError, print_progress
+
+    drones = parse_drones(args.drones)
+    tic = time.perf_counter()
+    try:
+        results = run_fleet(
+            cfg,
+            drones,
+            out,
+            cfg.study.runs,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=None if args.quiet else print_progress,
+            announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
+        )
+    except StudyInterruptedError as exc:
+        print(f"fieldsense simulate: {exc}", file=sys.stderr)
+        return 130 if str(exc).startswith("interrupted") else 1
+    rows = fleet_rows(cfg, results)
+    write_csv(out / "fleet.csv", rows)
+    fleet_figure(out / "fleet.png", results)
+    n = sum(r.rmse.shape[0] * r.rmse.shape[1] * r.rmse.shape[2] for _, _, r in results)
+    print(
+        f"{n} runs of {len(results)} fleets in {time.perf_counter() - tic:.0f} s; wrote "
+        f"{out / 'fleet.csv'} and fleet.png"
+    )
+    for line in fleet_lines(rows):
+        print(line)
     return 0
