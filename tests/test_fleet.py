@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import itertools
 from pathlib import Path
 from typing import Literal
@@ -11,7 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fieldsense.config import Config, ConfigError, fleet_starts
+from fieldsense.cli.main import main
+from fieldsense.config import Config, ConfigError, fleet_starts, load
 from fieldsense.errors import InputError
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.prior import area_from_config, prior_from_config
@@ -29,6 +31,8 @@ from fieldsense.planning.planners.fleet import (
 from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.sensing.readings import observe
+from fieldsense.study.cells import config_text, simulate_chunk
+from fieldsense.study.fleet import fleet_points
 
 # A small setting (2 x 2 m, 4 Hz) with the default physics, as in test_planners.
 SMALL = Config().with_values(
@@ -258,3 +262,72 @@ def test_pairs_of_strips_cover_the_scored_region() -> None:
         assert np.all(x <= (i + 1) * 1.0 + 1e-9)
     for a, b in itertools.pairwise(fleet.plans):
         assert a.path[1:, 0].max() < b.path[1:, 0].min()
+
+
+# --- the fleet study and the commands that fly one drone -------------------------------
+
+STUDY_TOML = """
+[area]
+size = [2.0, 2.0]
+resolution = 0.1
+flight_region = [[0.2, 0.2], [1.8, 1.8]]
+[platform]
+start = [1.0, 1.0]
+budget_s = 4.0
+separation = 0.4
+[sensor]
+rate_hz = 4.0
+[static]
+candidate_spacing = 0.25
+[study]
+runs = 3
+planners = ["grid"]
+static_counts = [0]
+"""
+
+
+def test_fleet_study_table_is_the_runs_paired_at_equal_flight_time(tmp_path: Path) -> None:
+    # Oracle: each fleet's runs computed directly (study.cells) at the mission time where
+    # k drones have flown the table's drone-seconds, and their paired difference.
+    config = tmp_path / "c.toml"
+    config.write_text(STUDY_TOML, encoding="utf-8")
+    out = tmp_path / "st"
+    status = main(["simulate", str(config), "--drones", "1,2", "--out", str(out), "--quiet",
+                   "--workers", "1"])  # fmt: skip
+    assert status == 0
+    with (out / "fleet.csv").open(encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    cfg = load(config)
+    rmse = {}
+    for k, pcfg in fleet_points(cfg, (1, 2)):
+        assert pcfg.platform.count == k
+        assert pcfg.platform.budget_s == 4.0 / k
+        rmse[k] = simulate_chunk(config_text(pcfg), 0, "grid", np.arange(3))[0]
+    row = next(r for r in rows if r["drones"] == "2" and float(r["flight_time_s"]) == 4.0)
+    assert float(row["mission_time_s"]) == 2.0
+    two, one = rmse[2][:, 2], rmse[1][:, 4]  # mission time 2 s and 4 s (1 s decisions)
+    assert float(row["rmse_mean"]) == pytest.approx(two.mean(), abs=1e-4)
+    d = two - one
+    assert float(row["minus_one_drone"]) == pytest.approx(d.mean(), abs=1e-4)
+    assert float(row["minus_one_drone_se"]) == pytest.approx(d.std(ddof=1) / np.sqrt(3), abs=1e-4)
+    assert (out / "fleet.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--world", "testbed", "--drones", "1,2"],
+        ["--drones", "1,0"],
+        ["--drones", "1,2", "--sweep", "platform.speed=0.3,0.5"],
+    ],
+)
+def test_fleet_options_that_cannot_apply_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str]
+) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text(STUDY_TOML, encoding="utf-8")
+    assert main(["simulate", str(config), "--out", str(tmp_path / "o"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert "--drones" in err, err
+    assert not (tmp_path / "o").exists()

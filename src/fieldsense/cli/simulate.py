@@ -81,6 +81,14 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args)
     if args.runs is not None and args.runs < 1:
         raise InputError(f"--runs: must be an integer >= 1, got {args.runs}")
+    single = "the testbed study" if args.world == "testbed" else "the learning study"
+    if (args.world == "testbed" or cfg.planner.learn) and (
+        args.drones is not None or cfg.platform.count > 1
+    ):
+        raise InputError(
+            f"--drones / [platform] count: {single} flies one drone; "
+            f"use the Gaussian-field study without [planner] learn"
+        )
     if args.world == "testbed":
         return _testbed(args, cfg)
     if args.runs is not None:

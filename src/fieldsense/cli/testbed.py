@@ -114,6 +114,10 @@ def _flyer(cfg: Config, planner: str) -> Callable[[Array, int, Path], None]:
     from fieldsense.study.testbed_report import log_table
     from fieldsense.testbed import Nonidealities, Vehicle, fly_and_read
 
+    if cfg.platform.count > 1:
+        raise InputError(
+            f"--fly: the software testbed flies one drone; [platform] count is {cfg.platform.count}"
+        )
     mission = plan_mission(cfg, planner)
     nodes = mission.placement.poses if mission.placement is not None else Poses.concat([])
     area, sensor = area_from_config(cfg), sensor_from_config(cfg)
