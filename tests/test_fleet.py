@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fieldsense import budgets
 from fieldsense.cli.main import main
 from fieldsense.config import Config, ConfigError, fleet_starts, load
 from fieldsense.errors import InputError
@@ -331,3 +332,11 @@ def test_fleet_options_that_cannot_apply_are_refused(
     assert len(err.strip().splitlines()) == 1, err
     assert "--drones" in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_budgets_count_every_drones_readings_and_decisions() -> None:
+    # Two drones of 4 s read and decide as much as one drone of 8 s (same rate, period).
+    one = SMALL.with_values(platform={"budget_s": 8.0})
+    two = SMALL.with_values(platform={"count": 2, "budget_s": 4.0})
+    for needs in (budgets.memory_needs, budgets.step_needs):
+        assert [n.amount for n in needs(one, "plan")] == [n.amount for n in needs(two, "plan")]

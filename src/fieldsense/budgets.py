@@ -103,12 +103,12 @@ def memory_needs(cfg: Config, command: str) -> list[Need]:
     )
     if command == "place":
         return out
-    readings = s.rate_hz * p.budget_s + max(cfg.static.count, *cfg.study.static_counts)
+    readings = p.count * s.rate_hz * p.budget_s + max(cfg.static.count, *cfg.study.static_counts)
     out.append(
         Need(
             f"{readings:.3g} readings of {nodes:.0f} quadrature nodes",
             24 * readings * nodes,
-            "lower [sensor] rate_hz or quadrature, or [platform] budget_s",
+            "lower [sensor] rate_hz or quadrature, or [platform] budget_s or count",
         )
     )
     if cfg.solver.method == "dense" or cfg.field.model in _ROUGH:
@@ -138,7 +138,7 @@ def step_needs(cfg: Config, command: str) -> list[Need]:
     if command not in ("plan", "simulate"):
         return []
     p = cfg.platform
-    decisions = p.budget_s / p.decision_period_s
+    decisions = p.count * p.budget_s / p.decision_period_s  # every drone's
     per = cfg.planner.candidates * cfg.planner.rings
     return [
         Need(
@@ -147,8 +147,8 @@ def step_needs(cfg: Config, command: str) -> list[Need]:
             "raise [platform] decision_period_s, or lower [planner] candidates or rings",
         ),
         Need(
-            f"{cfg.sensor.rate_hz * p.budget_s:.3g} readings per flight",
-            cfg.sensor.rate_hz * p.budget_s,
+            f"{p.count * cfg.sensor.rate_hz * p.budget_s:.3g} readings per flight",
+            p.count * cfg.sensor.rate_hz * p.budget_s,
             "lower [sensor] rate_hz or [platform] budget_s",
         ),
     ]
