@@ -165,3 +165,13 @@ def test_from_log_refuses_a_fleet(tmp_path: Path, capsys: pytest.CaptureFixture[
     write_readings(log, ReadingsTable.from_arrays([0.25], [[1.0, 1.0, 1.8]], [30.0]))
     assert _plan(tmp_path, config, log, "rest.csv") == 2
     assert "count is 2" in capsys.readouterr().err
+
+
+def test_log_options_without_a_log_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config, _ = _config(tmp_path)
+    out = tmp_path / "p.csv"
+    assert main(["plan", str(config), "--out", str(out), "--pose-topic", "/pose"]) == 2
+    assert "--from-log" in capsys.readouterr().err
+    assert not out.exists()

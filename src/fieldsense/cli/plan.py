@@ -137,6 +137,11 @@ def run(args: argparse.Namespace) -> int:
             sensor_from_config(cfg).footprint(nodes)
         except ValueError as exc:
             raise InputError(f"--nodes {args.nodes}: {exc}") from None
+    if args.from_log is None:
+        from fieldsense.io.logs import LogOptions
+
+        if log_options(args) != LogOptions():
+            raise InputError("flight-log options (--pose-topic, ...) need --from-log FLIGHT")
     resume = _resume(cfg, args) if args.from_log is not None else None
     plan_cfg = resume.config if resume is not None else cfg
     with progress_bar(args, f"plan ({args.planner}): steps") as progress:
