@@ -86,6 +86,12 @@ def mutate(data: bytes, rng: np.random.Generator, donors: Sequence[bytes]) -> tu
     return bytes(out), ",".join(done) or "none"
 
 
+def case_rng(seed: int, target: str, case: int) -> np.random.Generator:
+    """The generator of case number ``case`` of ``target`` under campaign seed ``seed``: each
+    case is replayable alone, and any range of cases can be run in any order or process."""
+    return np.random.default_rng([seed, list(TARGETS).index(target), case])
+
+
 @dataclass(frozen=True)
 class Target:
     """A reader under test: the file suffix it reads and how to call it."""
@@ -179,9 +185,67 @@ TARGETS = {
 }
 
 
+POSE_EVERY = 16
+"""Seeds of the flight logs keep every 16th pose of the tests' flight (9 poses over 2 s)."""
+READ_EVERY = 8
+"""... and every 8th reading (8 readings): a valid log, read, that costs little per case."""
+
+
+def _thin(us: Any, every: int) -> set[int]:
+    return {int(u) for u in np.asarray(us)[::every]}
+
+
+def _small_bag(root: Path, name: str, ros: int, pose: str, temp: str, storage: str) -> Path:
+    """The tests' flight as a bag (``test_io_logs.write_ros``), thinned to a few messages."""
+    import logbuilders as lb
+    import test_io_logs as logs
+
+    store = lb.typestore(ros)
+    us = logs.POSE_US[::POSE_EVERY]
+    q, p = logs.wxyz(logs.enu_rotation(us)), logs.positions(us)
+    ns = logs.BASE_NS + us * 1000
+    poses = [(int(t), lb.ros_pose(store, pose, int(t), p[k], q[k])) for k, t in enumerate(ns)]
+    rns = logs.BASE_NS + logs.READ_US[::READ_EVERY] * 1000
+    values = logs.VALUES[::READ_EVERY]
+    temps = [
+        (int(t), lb.ros_temperature(store, temp, int(t), float(v)))
+        for t, v in zip(rns, values, strict=True)
+    ]
+    topics = {"/mocap": (pose, poses), "/ir": (temp, temps)}
+    return lb.write_bag(root / name, ros, topics, storage=storage)
+
+
+def _small_dataflash() -> dict[str, tuple[str, str, list[tuple[Any, ...]]]]:
+    """The tests' DataFlash flight (``test_io_logs.dataflash_messages``), thinned."""
+    import test_io_logs as logs
+
+    keep = _thin(logs.POSE_US, POSE_EVERY) | _thin(logs.READ_US, READ_EVERY)
+    return {
+        n: (f, c, [r for r in rows if int(r[0]) in keep])
+        for n, (f, c, rows) in logs.dataflash_messages().items()
+    }
+
+
+def _small_ulog() -> bytes:
+    """The tests' ULog flight (``test_io_logs.ulog_topics``), thinned."""
+    import logbuilders as lb
+    import test_io_logs as logs
+
+    keep = _thin(logs.POSE_US, POSE_EVERY) | _thin(logs.READ_US, READ_EVERY)
+    topics = {
+        n: lb.Topic(t.fields, [r for r in t.rows if int(r[0]) in keep])
+        for n, t in logs.ulog_topics().items()
+    }
+    return lb.ulog_bytes(topics)
+
+
 @functools.cache
 def seeds(folder: str) -> dict[str, bytes]:
-    """A valid file for every target, built in ``folder`` (a scratch folder)."""
+    """A valid file for every target, built in ``folder`` (a scratch folder).
+
+    The flight logs are the tests' flight thinned (:data:`POSE_EVERY`, :data:`READ_EVERY`):
+    every format's structure is all there, with fewer records to decode per case.
+    """
     import logbuilders as lb
     import test_io_logs as logs
     import test_io_thermal as thermal
@@ -190,23 +254,21 @@ def seeds(folder: str) -> dict[str, bytes]:
     root = Path(folder)
     root.mkdir(parents=True, exist_ok=True)
     out: dict[str, bytes] = {}
-    bag = logs.write_ros(
-        root / "f.bag", 1, "geometry_msgs/msg/PoseStamped", "sensor_msgs/msg/Temperature"
-    )
-    out["rosbag1"] = bag.read_bytes()
+    pose1, temp1 = "geometry_msgs/msg/PoseStamped", "sensor_msgs/msg/Temperature"
+    out["rosbag1"] = _small_bag(root, "f.bag", 1, pose1, temp1, "sqlite3").read_bytes()
     for storage, key in (("sqlite3", "rosbag2-sqlite"), ("mcap", "rosbag2-mcap")):
-        folder2 = logs.write_ros(
-            root / f"bag2-{storage}", 2, "nav_msgs/msg/Odometry", "std_msgs/msg/Float64",
-            storage=storage,
-        )  # fmt: skip
+        folder2 = _small_bag(
+            root, f"bag2-{storage}", 2, "nav_msgs/msg/Odometry", "std_msgs/msg/Float64", storage
+        )
         (storage_file,) = folder2.glob("*.db3" if storage == "sqlite3" else "*.mcap")
         out[key] = storage_file.read_bytes()
-    out["ulog"] = lb.ulog_bytes(logs.ulog_topics())
-    out["dataflash-bin"] = lb.dataflash_bytes(logs.dataflash_messages())
+    out["ulog"] = _small_ulog()
+    messages = _small_dataflash()
+    out["dataflash-bin"] = lb.dataflash_bytes(messages)
     text = {  # as test_dataflash_text_log writes it: values float32-rounded
         n: (f, c, [tuple(float(np.float32(v)) if isinstance(v, float) else v for v in r)
                    for r in rows])
-        for n, (f, c, rows) in logs.dataflash_messages().items()
+        for n, (f, c, rows) in messages.items()
     }  # fmt: skip
     out["dataflash-text"] = lb.dataflash_text(text).encode()
     table = ReadingsTable.from_arrays(
@@ -268,12 +330,12 @@ class Tally:
 def run(
     target: Target, seed: bytes, donors: Sequence[bytes], n: int, rng_seed: int, scratch: Path
 ) -> Tally:
-    """``n`` mutated cases of ``seed`` through ``target``; findings with their mutations."""
-    rng = np.random.default_rng(rng_seed)
+    """Cases ``0 .. n - 1`` of ``target`` (:func:`case_rng` of ``rng_seed``): ``seed``
+    mutated, read; findings with their mutations."""
     tally = Tally()
     path = scratch / f"case{target.suffix}"
     for i in range(n):
-        data, how = mutate(seed, rng, donors)
+        data, how = mutate(seed, case_rng(rng_seed, target.name, i), donors)
         outcome, detail = check(target, data, path)
         tally.cases += 1
         if outcome == "finding":
