@@ -51,6 +51,8 @@ HANG_S = 3 * fuzzing.SLOW_S
 """A case still running after this many seconds is a hang: its worker is killed."""
 CHUNK_S = 15.0
 """A range handed to a worker is sized to take about this long at the reader's measured rate."""
+FAIR_EVERY = 4
+"""Every this many ranges, one goes to the reader with the fewest cases (the slow ones)."""
 MEMORY_HEADROOM = 2 << 30
 """Bytes of address space a worker may add to what it holds at start (a runaway allocation
 becomes a ``MemoryError`` rather than swapping the shared machine)."""
@@ -137,6 +139,7 @@ def _worker(conn: Connection, progress: Any, seeds: dict[str, bytes], seed: int,
     running, its start (monotonic s, 0 between cases) and the range's counts so far."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers
     warnings.simplefilter("ignore")  # readers' numeric warnings: not the property
+    tempfile.tempdir = dirn  # readers' own scratch files (a repaired log, captured output)
     log = os.open(os.path.join(dirn, "worker.log"), os.O_WRONLY | os.O_CREAT | os.O_APPEND)
     os.dup2(log, 1)
     os.dup2(log, 2)
@@ -184,6 +187,7 @@ class Campaign:
         self.ctx = mp.get_context("fork")
         self.workers: list[dict[str, Any]] = []
         self.deadline = time.monotonic() + args.seconds
+        self.given = 0
 
     # -- the results file --------------------------------------------------------------------
     def _load(self) -> dict[str, Any]:
@@ -235,8 +239,12 @@ class Campaign:
 
     # -- scheduling --------------------------------------------------------------------------
     def _next_range(self) -> tuple[str, int, int] | None:
-        """The reader with the fewest cases covered or running, and its next range."""
-        best: tuple[int, str, int, int] | None = None
+        """The next range: of the reader with the least time left to reach ``--cases`` at its
+        measured rate (so as many readers as possible reach it), except every
+        :data:`FAIR_EVERY` th range, given to the reader with the fewest cases."""
+        self.given += 1
+        fair = self.given % FAIR_EVERY == 0
+        best: tuple[float, str, int, int] | None = None
         for name in self.args.targets:
             t = self.results["targets"][name]
             taken = [(a, b) for a, b, _ in t["ranges"]] + self.busy[name]
@@ -244,10 +252,11 @@ class Campaign:
             if gap is None:
                 continue
             done = sum(b - a for a, b in taken)
-            if best is None or done < best[0]:
-                rate = t["cases"] / t["wall_s"] if t["wall_s"] > 0 else 10.0
+            rate = t["cases"] / t["wall_s"] if t["wall_s"] > 0 else 10.0  # cases/s, one worker
+            key = float(done) if fair else (self.args.cases - done) / rate
+            if best is None or key < best[0]:
                 size = max(20, min(20_000, int(rate * CHUNK_S)))
-                best = (done, name, gap[0], min(gap[1], gap[0] + size))
+                best = (key, name, gap[0], min(gap[1], gap[0] + size))
         return None if best is None else best[1:]
 
     def _start_worker(self) -> dict[str, Any]:
@@ -366,7 +375,7 @@ class Campaign:
             last[1] = stop
         else:
             t["ranges"].append([start, stop, self.run_no])
-        t["ranges"].sort()
+        t["ranges"] = _merged(t["ranges"])
         t["cases"] += stop - start
         t["accepted"] += counts["accepted"]
         t["refused"] += counts["refused"]
@@ -413,6 +422,17 @@ def _new_target(name: str, digest: str, size: int) -> dict[str, Any]:
         "cpu_s": 0.0,
         "wall_s": 0.0,
     }
+
+
+def _merged(ranges: list[list[int]]) -> list[list[int]]:
+    """``[start, stop, run]`` ranges sorted, those of one run that touch made one."""
+    out: list[list[int]] = []
+    for a, b, run in sorted(ranges):
+        if out and out[-1][1] == a and out[-1][2] == run:
+            out[-1][1] = b
+        else:
+            out.append([a, b, run])
+    return out
 
 
 def _first_gap(taken: list[tuple[int, int]], goal: int) -> tuple[int, int] | None:
