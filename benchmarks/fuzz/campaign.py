@@ -69,17 +69,26 @@ def main() -> None:
     p.add_argument("--table", type=Path, help="only print the markdown table of a --json file")
     p.add_argument("--replay", metavar="READER:CASE", help="run one case and print it")
     p.add_argument(
+        "--check-memo",
+        type=int,
+        metavar="N",
+        help="only compare cases 0..N-1 of the bag readers without and with the memo",
+    )
+    p.add_argument(
         "--no-memo", action="store_true", help="do not memoise rosbags' generated code (slower)"
     )
     args = p.parse_args()
     if args.table:
         print(table(json.loads(args.table.read_text())))
         return
-    if not args.no_memo:
+    if not (args.no_memo or args.check_memo):
         memoise_rosbags_codegen()
     scratch = Path(tempfile.mkdtemp(prefix="fieldsense-fuzz-", dir=_tmpfs()))
     try:
         seeds = fuzzing.seeds(str(scratch / "seeds"))
+        if args.check_memo:
+            check_memo(args.check_memo, args.seed, seeds, scratch)
+            return
         if args.replay:
             replay(args.replay, args.seed, seeds, scratch)
             return
@@ -119,6 +128,40 @@ def memoise_rosbags_codegen() -> None:
 
     for module in (utils, cdr, ros1):
         setattr(module, "compile_lines", compile_lines)  # noqa: B010
+
+
+BAG_READERS = ("rosbag1", "rosbag2-sqlite", "rosbag2-mcap")
+
+
+def check_memo(n: int, seed: int, seeds: dict[str, bytes], scratch: Path) -> None:
+    """Cases ``0 .. n - 1`` of the bag readers, run without and then with
+    :func:`memoise_rosbags_codegen`: the same outcome and message for every case, or exit 1."""
+    warnings.simplefilter("ignore")
+    donors = list(seeds.values())
+
+    def outcomes(name: str) -> list[tuple[str, str]]:
+        target = fuzzing.TARGETS[name]
+        path = scratch / f"case{target.suffix}"
+        return [
+            fuzzing.check(
+                target,
+                fuzzing.mutate(seeds[name], fuzzing.case_rng(seed, name, i), donors)[0],
+                path,
+            )
+            for i in range(n)
+        ]
+
+    before = {name: outcomes(name) for name in BAG_READERS}
+    memoise_rosbags_codegen()
+    differ = 0
+    for name in BAG_READERS:
+        after = outcomes(name)
+        diff = [i for i in range(n) if before[name][i] != after[i]]
+        differ += len(diff)
+        kinds = {k: sum(o == k for o, _ in after) for k in ("accepted", "refused", "finding")}
+        print(f"{name}: {n} cases {kinds}, {len(diff)} differ with the memo {diff[:10]}")
+    if differ:
+        sys.exit(1)
 
 
 def replay(spec: str, seed: int, seeds: dict[str, bytes], scratch: Path) -> None:
