@@ -17,8 +17,8 @@ runs add up to one replayable whole. A run refuses a file made with another camp
 other seed files. ::
 
     nice -n 10 env PYTHONPATH=src python benchmarks/fuzz/campaign.py --cases 100000 \\
-        --seconds 3600 --workers 2 --json docs/fuzzing-campaign.json
-    python benchmarks/fuzz/campaign.py --table docs/fuzzing-campaign.json
+        --seconds 3600 --workers 2 --json benchmarks/fuzz/results.json
+    PYTHONPATH=src python benchmarks/fuzz/campaign.py --table benchmarks/fuzz/results.json
     PYTHONPATH=src python benchmarks/fuzz/campaign.py --replay rosbag1:1234
 """
 
