@@ -106,9 +106,9 @@ def test_mi_does_not_alias_with_the_lattice(spacing: float) -> None:
 
 def test_mi_values_stated_in_design() -> None:
     """docs/design.md measured, on the default setting with no earlier readings and the
-    soft exclusion: 2.24 nats at the centre, 2.18 at 0.2 m from a border, 2.11 at
+    density-normalised S: 2.17 nats at the centre, 2.11 at 0.2 m from a border, 2.04 at
     (0.2, 0.2) near a corner, to the 0.01 nats those figures are quoted to (the hard cut
-    it replaced gave 2.19 / 2.07 / 1.54, DESIGN section 6)."""
+    gave 2.19 / 2.07 / 1.54, the per-point soft exclusion 2.24 / 2.18 / 2.11)."""
     cfg = Config()
     prior = prior_from_config(cfg)
     sensor = sensor_from_config(cfg)
@@ -116,7 +116,7 @@ def test_mi_values_stated_in_design() -> None:
     post_all = prior.condition(lattice.readings)
     cand = observe(sensor, Poses.nadir([[2.0, 2.0], [2.0, 0.2], [0.2, 0.2]], 1.8))
     gains = mi_gain(prior, post_all, cand, lattice)
-    np.testing.assert_allclose(gains, [2.24, 2.18, 2.11], atol=0.01)
+    np.testing.assert_allclose(gains, [2.17, 2.11, 2.04], atol=0.01)
 
 
 def test_entropy_goes_to_the_edges_and_mi_does_not() -> None:
@@ -136,3 +136,76 @@ def test_entropy_goes_to_the_edges_and_mi_does_not() -> None:
 def test_ties_break_to_the_first_candidate() -> None:
     assert best(np.array([1.0, 1.0 + 1e-9, 0.5])) == 0  # within TIE_NATS = 1e-6
     assert best(np.array([1.0, 1.0 + 1e-3, 0.5])) == 1
+
+
+CONV_SENSOR = InfraredSensor(n_theta=2, n_phi=6)  # 12 quadrature nodes: a fast dense oracle
+CONV_AREA = Area(size=(1.6, 1.6), resolution=0.1)
+CONV_CAND = np.array([[0.8, 0.8], [0.83, 0.77], [0.8, 0.2], [0.2, 0.2]])
+CONV_LOWER, CONV_UPPER = np.array([-0.4, -0.4]), np.array([2.0, 2.0])
+
+
+def _mi_from_the_definition(flown: Readings, cand: Readings, spacing: float) -> np.ndarray:
+    """``1/2 log(Var(y | A) / Var(y | A u S_y))`` from the joint prior covariance (Eq. 7,
+    gp.dense.footprint_covariance) and the definition of S in DESIGN section 6: lattice
+    reading j with total noise ``sigma_n^2 pi r^2 / c`` (c its cell), divided by
+    ``1 - w_j``, ``w_j = exp(-d_j^2 / 2 r^2)``; conditional variances by direct solves."""
+    lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
+    r = CONV_SENSOR.footprint_radius(HEIGHT)
+    side = 1.6 / round(1.6 / spacing)
+    noise_s = CONV_SENSOR.noise_std**2 * math.pi * r**2 / side**2
+    allr = Readings.concat([flown, cand, lat.readings])
+    cov = footprint_covariance(MODEL, allr.footprint, allr.footprint)
+    noise = np.concatenate([flown.noise_var, cand.noise_var, np.full(len(lat.centres), noise_s)])
+    nA, nC = len(flown), len(cand)
+
+    def cond_var(y: int, given: np.ndarray, extra: np.ndarray) -> float:
+        c = cov[np.ix_(given, given)] + np.diag(noise[given] + extra)
+        k = cov[y, given]
+        return float(cov[y, y] + noise[y] - k @ np.linalg.solve(c, k))
+
+    out = []
+    for k, centre in enumerate(cand.footprint.centres()):
+        w = np.exp(-np.sum((lat.centres - centre) ** 2, axis=1) / (2 * r**2))
+        keep = np.flatnonzero(w < 1 - 1e-12)
+        given = np.concatenate([np.arange(nA), nA + nC + keep])
+        extra = np.concatenate([np.zeros(nA), noise_s * w[keep] / (1 - w[keep])])
+        out.append(
+            0.5
+            * math.log(
+                cond_var(nA + k, np.arange(nA), np.zeros(nA)) / cond_var(nA + k, given, extra)
+            )
+        )
+    return np.array(out)
+
+
+def test_mi_converges_over_the_lattice_spacing() -> None:
+    """DESIGN section 6: S is the whole field at a fixed information density, so MI at a
+    fixed candidate tends to a continuum value as the spacing shrinks. Oracle: the
+    definition computed densely on a 0.05 m lattice (it moves by < 2e-4 nats going to
+    0.04 m, measured). Candidates at the centre, off-lattice, near an edge and near a
+    corner, after 5 readings. fieldsense's fast path (spectral solver, reverse Woodbury)
+    at 0.10 / 0.15 / 0.20 m is within 1 % of it (measured <= 0.4 %) and at 0.25 m
+    (0.267 m on this 1.6 m area) within 3 % (measured 2.4 %, at the corner). The previous
+    definition (each lattice reading with the sensor's noise, rho = max(r, spacing)) moved
+    by 27 % over the same spacings (0.889 -> 0.652 nats at the centre) and fails each
+    tolerance."""
+    rng = np.random.default_rng(1)
+    flown = observe(CONV_SENSOR, Poses.nadir(rng.uniform(0.3, 1.3, (5, 2)), HEIGHT))
+    cand = observe(CONV_SENSOR, Poses.nadir(CONV_CAND, HEIGHT))
+    oracle = _mi_from_the_definition(flown, cand, 0.05)
+    post = make_prior(MODEL, CONV_LOWER, CONV_UPPER).condition(flown)
+    for spacing, tol in ((0.1, 0.01), (0.15, 0.01), (0.2, 0.01), (0.25, 0.03)):
+        lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
+        gains = mi_gain(post, post.condition(lat.readings), cand, lat)
+        np.testing.assert_allclose(gains, oracle, rtol=tol, err_msg=f"spacing {spacing} m")
+        old_readings = observe(CONV_SENSOR, Poses.nadir(lat.centres, HEIGHT))
+        old = Lattice(old_readings, lat.centres, lat.radius, spacing, max(lat.radius, spacing))
+        old_gains = mi_gain(post, post.condition(old.readings), cand, old)
+        assert not np.allclose(old_gains, oracle, rtol=tol)  # the previous definition fails
+
+
+def test_mi_lattice_refuses_noise_below_the_nugget() -> None:
+    """A coarse lattice with a large nugget would need lattice readings with negative
+    sensor noise to keep S's density: refused, naming the key."""
+    with pytest.raises(ValueError, match="candidate_spacing"):
+        make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, 0.8, nugget=10.0)

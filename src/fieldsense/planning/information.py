@@ -27,14 +27,18 @@ with ``N_R`` the readings' noise covariance and ``W = diag(w_j)``. All functions
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
+from fieldsense.gp.numerics import effective_noise
 from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.sensors import Footprint
 
 LOG_2PI_E = math.log(2 * math.pi * math.e)
 
@@ -51,30 +55,41 @@ def entropy_gain(posterior: Posterior, candidates: Readings) -> Array:
 
 @dataclass(frozen=True)
 class Lattice:
-    """The candidate readings ``S`` of the MI criterion, and ``A u S`` conditioned.
+    """The candidate readings ``S`` of the MI criterion: a quadrature of the continuum.
 
     Attributes
     ----------
     readings
-        Candidate readings on the lattice (no values).
+        Candidate readings on the lattice (no values), each with the noise variance that
+        gives ``S`` its fixed information density (see the module docstring).
     centres
         ``(m, 2)`` their footprint centres (m).
     radius
         The candidate readings' footprint radius (m).
     spacing
-        The lattice spacing (m).
+        The lattice spacing (m) as configured.
+    taper
+        ``rho`` (m) of the soft exclusion.
     """
 
     readings: Readings
     centres: Array
     radius: float
     spacing: float
+    taper: float
+    _features: list[tuple[SpectralBasis, Array]] = field(
+        default_factory=list, init=False, repr=False, compare=False
+    )
 
-    @property
-    def taper(self) -> float:
-        """``rho`` (m) of the soft exclusion: the larger of the footprint radius and the
-        lattice spacing (see the module docstring)."""
-        return max(self.radius, self.spacing)
+    def features(self, basis: SpectralBasis) -> Array:
+        """The lattice readings' whitened features ``(m, M)`` in ``basis``, computed once
+        per basis (the lattice does not change during a plan)."""
+        for b, h in self._features:
+            if b is basis:
+                return h
+        h = basis.features(self.readings.footprint)
+        self._features[:] = [(basis, h)]
+        return h
 
     def excluded(self, centres: Array) -> list[tuple[NDArray[np.intp], Array]]:
         """For each candidate centre ``(k, 2)``: the lattice readings it removes (those with
@@ -97,26 +112,39 @@ def conditional_variance_without(
     candidates: Readings,
     lattice: Lattice,
     excluded: list[tuple[NDArray[np.intp], Array]],
+    features: Array | None = None,
 ) -> Array:
     """``Var(y | A u S_y)`` of each candidate, from ``post_all`` = posterior given A u S,
-    with the soft removal ``excluded`` of :meth:`Lattice.excluded`."""
-    var = post_all.reading_variance(candidates.footprint, candidates.noise_var)
+    with the soft removal ``excluded`` of :meth:`Lattice.excluded`.
+
+    One joint posterior covariance of the candidates and the union ``U`` of the removed
+    readings serves every candidate; each then costs a Cholesky factorisation of its
+    ``N_R W^-1 - Cov(f_R | A u S)`` (positive definite: ``Cov(f_R | A u S) < N_R`` since
+    ``R`` is in ``S``, and ``w <= 1``). With the spectral solver, ``features`` are the
+    candidates' whitened features (computed here if ``None``)."""
+    nugget, floor = post_all.model.nugget, post_all.noise_floor()
+    k = len(candidates)
     union = np.unique(np.concatenate([e for e, _ in excluded if e.size] or [np.zeros(0, int)]))
     if union.size == 0:
-        return var
-    fr = lattice.readings.footprint[union]
-    c_all = post_all.covariance(candidates.footprint, fr)  # (k, |union|)
-    cov_r = post_all.covariance(fr)  # (|union|, |union|)
-    noise = lattice.readings.noise_var[union] + post_all.model.nugget
-    where = {int(j): i for i, j in enumerate(union)}
-    out = var.copy()
+        return post_all.reading_variance(candidates.footprint, candidates.noise_var)
+    if isinstance(post_all, SpectralPosterior):
+        hc = post_all.basis.features(candidates.footprint) if features is None else features
+        h = np.vstack([hc, lattice.features(post_all.basis)[union]])
+        joint = h @ post_all.sigma @ h.T
+    else:
+        fr = lattice.readings.footprint[union]
+        joint = post_all.covariance(Footprint.concat([candidates.footprint, fr]))
+    out = np.diag(joint)[:k] + effective_noise(candidates.noise_var, nugget, floor)
+    c_all, cov_r = joint[:k, k:], joint[k:, k:]
+    noise = effective_noise(lattice.readings.noise_var[union], nugget, floor)
     for y, (idx, w) in enumerate(excluded):
         if idx.size == 0:
             continue
-        pos = np.array([where[int(j)] for j in idx])
-        c = c_all[y, pos]
-        gap = np.diag(noise[pos] / w) - cov_r[np.ix_(pos, pos)]
-        out[y] += float(c @ np.linalg.solve(gap, c))
+        pos = np.searchsorted(union, idx)
+        gap = -cov_r[np.ix_(pos, pos)]
+        gap.flat[:: pos.size + 1] += noise[pos] / w
+        z = solve_triangular(np.linalg.cholesky(gap), c_all[y, pos], lower=True)
+        out[y] += float(z @ z)
     return out
 
 
@@ -126,8 +154,18 @@ def mi_gain(post: Posterior, post_all: Posterior, candidates: Readings, lattice:
     ``post`` is conditioned on ``A``; ``post_all`` on ``A`` and every lattice reading.
     """
     excluded = lattice.excluded(candidates.footprint.centres())
-    var_a = post.reading_variance(candidates.footprint, candidates.noise_var)
-    var_s = conditional_variance_without(post_all, candidates, lattice, excluded)
+    hc = None
+    if (
+        isinstance(post, SpectralPosterior)
+        and isinstance(post_all, SpectralPosterior)
+        and post.basis is post_all.basis
+    ):  # the candidates' features once for both posteriors
+        hc = post.basis.features(candidates.footprint)
+        noise = effective_noise(candidates.noise_var, post.model.nugget, post.noise_floor())
+        var_a = np.einsum("nm,nm->n", hc @ post.sigma, hc) + noise
+    else:
+        var_a = post.reading_variance(candidates.footprint, candidates.noise_var)
+    var_s = conditional_variance_without(post_all, candidates, lattice, excluded, hc)
     return np.asarray(0.5 * (np.log(var_a) - np.log(var_s)), dtype=np.float64)
 
 

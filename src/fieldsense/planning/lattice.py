@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
 from fieldsense.planning.information import Lattice
-from fieldsense.sensing.readings import observe
+from fieldsense.sensing.readings import Readings, observe
 from fieldsense.sensing.sensors import Sensor
+
+
+def lattice_shape(area: Area, spacing: float) -> tuple[int, int]:
+    """``(nx, ny)``: points of the lattice at ``spacing`` (m) along x and y."""
+    return max(1, round(area.size[0] / spacing)), max(1, round(area.size[1] / spacing))
 
 
 def lattice_points(area: Area, spacing: float, offset: tuple[float, float] = (0.0, 0.0)) -> Array:
@@ -17,16 +24,50 @@ def lattice_points(area: Area, spacing: float, offset: tuple[float, float] = (0.
 
     ``offset`` (m, each within half a cell) shifts every point; a study re-draws its static
     layouts this way (``[study] layouts``)."""
-    nx = max(1, round(area.size[0] / spacing))
-    ny = max(1, round(area.size[1] / spacing))
+    nx, ny = lattice_shape(area, spacing)
     xs = (np.arange(nx) + 0.5) * area.size[0] / nx + offset[0]
     ys = (np.arange(ny) + 0.5) * area.size[1] / ny + offset[1]
     xx, yy = np.meshgrid(xs, ys)
     return np.column_stack([xx.ravel(), yy.ravel()])
 
 
-def make_lattice(area: Area, sensor: Sensor, height: float, spacing: float) -> Lattice:
-    """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice."""
+def make_lattice(
+    area: Area,
+    sensor: Sensor,
+    height: float,
+    spacing: float,
+    nugget: float = 0.0,
+    scale: float | None = None,
+) -> Lattice:
+    """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice.
+
+    ``S`` stands for the whole field read at a fixed density, whatever the spacing: one
+    reading of the sensor's noise per ``pi scale^2`` of ground, each lattice reading
+    standing for its cell of area ``c``, so its total noise variance (sensor noise plus the
+    ``nugget``, degC^2) is ``(sigma_n^2 + nugget) pi scale^2 / c``; the soft exclusion's
+    width ``rho`` is ``scale`` (m). ``scale`` defaults to the footprint radius at
+    ``height`` (DESIGN section 6); a point sensor has none, and then ``scale`` is the
+    spacing and ``pi scale^2`` the cell (one reading per lattice point, spacing-dependent).
+
+    Raises
+    ------
+    ValueError
+        When the nugget alone exceeds that total (a coarse lattice and a large nugget).
+    """
     pts = lattice_points(area, spacing)
-    readings = observe(sensor, Poses.nadir(pts, height))
-    return Lattice(readings, readings.footprint.centres(), sensor.footprint_radius(height), spacing)
+    nx, ny = lattice_shape(area, spacing)
+    cell = (area.size[0] / nx) * (area.size[1] / ny)
+    radius = sensor.footprint_radius(height)
+    rho = scale if scale is not None else radius
+    per_reading = math.pi * rho**2 if rho > 0 else cell
+    if rho <= 0:
+        rho = spacing
+    base = observe(sensor, Poses.nadir(pts, height))
+    total = (base.noise_var + nugget) * per_reading / cell
+    if np.any(total < nugget):
+        raise ValueError(
+            f"[static] candidate_spacing = {spacing} m: the MI lattice's readings would need "
+            f"less noise than the nugget ({nugget} degC^2); lower the spacing"
+        )
+    readings = Readings(base.footprint, total - nugget)
+    return Lattice(readings, readings.footprint.centres(), radius, spacing, rho)

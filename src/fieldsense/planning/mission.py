@@ -71,7 +71,9 @@ def problem(cfg: Config, prior: Posterior) -> Problem:
     """The planning problem of ``cfg`` given a prior already conditioned on static nodes."""
     area = area_from_config(cfg)
     sensor = sensor_from_config(cfg)
-    lattice = make_lattice(area, sensor, cfg.platform.height, cfg.static.candidate_spacing)
+    lattice = make_lattice(
+        area, sensor, cfg.platform.height, cfg.static.candidate_spacing, cfg.field.nugget
+    )
     box = cfg.study.score_region
     score = ((box[0][0], box[0][1]), (box[1][0], box[1][1])) if box else None
     return Problem(
