@@ -217,6 +217,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7, help="runs per figure (median)")
     parser.add_argument("--skip-outdoor", action="store_true")
     parser.add_argument("--only-dense", action="store_true", help="the dense solver's lines only")
+    parser.add_argument("--only-mi", action="store_true", help="the greedy-MI lines only")
     parser.add_argument(
         "--only-conditioning", action="store_true", help="the dense solver's conditioning only"
     )
@@ -231,6 +232,8 @@ def main() -> None:
             bench_dense(args.repeats, args.only_conditioning)
             return
         bench_mi_decision(args.repeats)
+        if args.only_mi:
+            return
         bench_fusion(max(3, args.repeats // 2))
         bench_dense(max(3, args.repeats // 2))
         bench_fields(args.repeats)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fieldsense.config import Config
+from fieldsense.config import Config, ConfigError
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import Gaussian
@@ -209,3 +209,12 @@ def test_mi_lattice_refuses_noise_below_the_nugget() -> None:
     sensor noise to keep S's density: refused, naming the key."""
     with pytest.raises(ValueError, match="candidate_spacing"):
         make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, 0.8, nugget=10.0)
+
+
+def test_config_refuses_a_lattice_too_coarse_for_the_nugget() -> None:
+    """The same limit checked with the configuration (exit 2 before any work): at 0.8 m
+    the default footprint (r = 0.157 m) and noise (0.25 degC^2) give lattice readings a
+    total of (0.25 + 10) pi 0.157^2 / 0.64 = 1.24 degC^2, below a nugget of 10."""
+    with pytest.raises(ConfigError, match="candidate_spacing"):
+        Config().with_values(field={"nugget": 10.0}, static={"candidate_spacing": 0.8})
+    Config().with_values(field={"nugget": 10.0}, static={"candidate_spacing": 0.2})  # 19.8

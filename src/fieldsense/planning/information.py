@@ -5,18 +5,26 @@ Everything is Gaussian, so entropies are log-variances:
     H(y | A) = 1/2 log(2 pi e Var(y | A))                                     (8, 9)
     MI gain(y) = H(y | A) - H(y | A u S_y)                                    (11)
 
-where ``S_y`` is the set of **candidate readings** on the lattice ``V`` with those near
-``y`` removed (Krause, Singh & Guestrin 2008, where it is ``V \\ (A u y)``). The removal is
-*soft*: lattice reading ``j`` at distance ``d_j`` from ``y``'s centre keeps the fraction
-``1 - w_j`` of its information, ``w_j = exp(-d_j^2 / (2 rho^2))``, i.e. its noise variance
-becomes ``N_j / (1 - w_j)`` (a reading coinciding with ``y`` is removed entirely). A hard
-cut at the footprint radius removes 1 to 4 readings depending on where ``y`` sits between
-lattice points and makes the gain ripple with the lattice; the smooth weight's sum over a
-lattice does not depend on the offset to within ``exp(-2 pi^2 rho^2 / s^2)`` (Poisson
-summation; ``rho`` = the larger of the footprint radius and the lattice spacing ``s``, so
-below 3e-9). ``Var(y | A u S_y)`` comes from the posterior given ``A u S`` (all of the
-lattice) by giving back the removed information ``H_R' W N_R^-1 H_R`` of the readings ``R``
-with ``w_j >= 1e-6`` (Woodbury's identity run backwards):
+where ``S_y`` stands for the rest of the field (Krause, Singh & Guestrin 2008, where it is
+the candidate set ``V \\ (A u y)``). ``S`` is read on a lattice, but as a quadrature of a
+continuum, so that the gain does not depend on the spacing: the whole field observed at
+a fixed information density of one sensor reading per footprint area ``pi r^2``. Lattice
+reading ``j`` stands for its cell (area ``c``), so its noise variance is
+``N_j = (sigma_n^2 + nugget) pi r^2 / c`` (with the same noise per reading, a finer
+lattice would make ``S`` ever more informative and the gain drift with the spacing: by
+27 % over 0.10-0.25 m). The removal around ``y`` is *soft* and of fixed width in metres:
+reading ``j`` at distance ``d_j`` from ``y``'s centre keeps the fraction ``1 - w_j`` of
+its information, ``w_j = exp(-d_j^2 / (2 rho^2))`` with ``rho = r``, i.e. its noise
+variance becomes ``N_j / (1 - w_j)`` (one coinciding with ``y`` is removed entirely). A
+hard cut at the footprint radius removes 1 to 4 readings depending on where ``y`` sits
+between lattice points and makes the gain ripple with the lattice; the smooth weight's
+sum over a lattice of spacing ``s`` does not depend on the offset to within
+``exp(-2 pi^2 rho^2 / s^2)`` (Poisson summation: 4e-4 at ``s = 0.25 m``). A point sensor
+(``r = 0``) has no such scale: there ``rho`` is the spacing and each lattice reading has
+the sensor's noise (the discrete criterion, spacing-dependent). ``Var(y | A u S_y)``
+comes from the posterior given ``A u S`` (all of the lattice) by giving back the removed
+information ``H_R' W N_R^-1 H_R`` of the readings ``R`` with ``w_j >= 1e-6`` (Woodbury's
+identity run backwards):
 
     Var(y | A u S_y) = Var(y | A u S) + c' (N_R W^-1 - Cov(f_R | A u S))^-1 c,
     c = Cov(f_y, f_R | A u S),
