@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from fieldsense.config import Config, ConfigError
+from fieldsense.config import Config
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.covariance import Gaussian
 from fieldsense.gp.dense import footprint_covariance
 from fieldsense.gp.prior import area_from_config, make_prior, prior_from_config, sensor_from_config
 from fieldsense.planning.information import Lattice, best, entropy_gain, mi_gain
-from fieldsense.planning.lattice import make_lattice
+from fieldsense.planning.lattice import lattice_points, make_lattice
 from fieldsense.sensing.readings import Readings, observe
 from fieldsense.sensing.sensors import InfraredSensor
 
@@ -183,38 +183,23 @@ def test_mi_converges_over_the_lattice_spacing() -> None:
     fixed candidate tends to a continuum value as the spacing shrinks. Oracle: the
     definition computed densely on a 0.05 m lattice (it moves by < 2e-4 nats going to
     0.04 m, measured). Candidates at the centre, off-lattice, near an edge and near a
-    corner, after 5 readings. fieldsense's fast path (spectral solver, reverse Woodbury)
-    at 0.10 / 0.15 / 0.20 m is within 1 % of it (measured <= 0.4 %) and at 0.25 m
-    (0.267 m on this 1.6 m area) within 3 % (measured 2.4 %, at the corner). The previous
-    definition (each lattice reading with the sensor's noise, rho = max(r, spacing)) moved
-    by 27 % over the same spacings (0.889 -> 0.652 nats at the centre) and fails each
-    tolerance."""
+    corner, after 5 readings. fieldsense's fast path (spectral solver, reverse Woodbury;
+    the lattice at min(spacing, r), so 0.16 m for 0.20 and 0.25 m on this 1.6 m area) is
+    within 1 % of it at 0.10 / 0.15 / 0.20 / 0.25 m (measured <= 0.26 %). The previous
+    definition (each reading of a lattice at the spacing with the sensor's noise,
+    rho = max(r, spacing)) moved by 27 % over the same spacings (0.889 -> 0.652 nats at
+    the centre) and misses the 1 % at each."""
     rng = np.random.default_rng(1)
     flown = observe(CONV_SENSOR, Poses.nadir(rng.uniform(0.3, 1.3, (5, 2)), HEIGHT))
     cand = observe(CONV_SENSOR, Poses.nadir(CONV_CAND, HEIGHT))
     oracle = _mi_from_the_definition(flown, cand, 0.05)
     post = make_prior(MODEL, CONV_LOWER, CONV_UPPER).condition(flown)
-    for spacing, tol in ((0.1, 0.01), (0.15, 0.01), (0.2, 0.01), (0.25, 0.03)):
+    for spacing in (0.1, 0.15, 0.2, 0.25):
         lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
         gains = mi_gain(post, post.condition(lat.readings), cand, lat)
-        np.testing.assert_allclose(gains, oracle, rtol=tol, err_msg=f"spacing {spacing} m")
-        old_readings = observe(CONV_SENSOR, Poses.nadir(lat.centres, HEIGHT))
-        old = Lattice(old_readings, lat.centres, lat.radius, spacing, max(lat.radius, spacing))
+        np.testing.assert_allclose(gains, oracle, rtol=0.01, err_msg=f"spacing {spacing} m")
+        pts = lattice_points(CONV_AREA, spacing)
+        old_readings = observe(CONV_SENSOR, Poses.nadir(pts, HEIGHT))
+        old = Lattice(old_readings, pts, lat.radius, spacing, max(lat.radius, spacing))
         old_gains = mi_gain(post, post.condition(old.readings), cand, old)
-        assert not np.allclose(old_gains, oracle, rtol=tol)  # the previous definition fails
-
-
-def test_mi_lattice_refuses_noise_below_the_nugget() -> None:
-    """A coarse lattice with a large nugget would need lattice readings with negative
-    sensor noise to keep S's density: refused, naming the key."""
-    with pytest.raises(ValueError, match="candidate_spacing"):
-        make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, 0.8, nugget=10.0)
-
-
-def test_config_refuses_a_lattice_too_coarse_for_the_nugget() -> None:
-    """The same limit checked with the configuration (exit 2 before any work): at 0.8 m
-    the default footprint (r = 0.157 m) and noise (0.25 degC^2) give lattice readings a
-    total of (0.25 + 10) pi 0.157^2 / 0.64 = 1.24 degC^2, below a nugget of 10."""
-    with pytest.raises(ConfigError, match="candidate_spacing"):
-        Config().with_values(field={"nugget": 10.0}, static={"candidate_spacing": 0.8})
-    Config().with_values(field={"nugget": 10.0}, static={"candidate_spacing": 0.2})  # 19.8
+        assert not np.allclose(old_gains, oracle, rtol=0.01)  # the previous definition fails

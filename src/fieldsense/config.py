@@ -450,27 +450,10 @@ def _check_geometry(cfg: Config) -> None:
             f"config [study].layouts: must be at most [study].runs = {cfg.study.runs}, "
             f"got {cfg.study.layouts}"
         )
-    _check_mi_lattice(cfg)
     px, py = cfg.platform.start
     if not (x0 - 1e-9 <= px <= x1 + 1e-9 and y0 - 1e-9 <= py <= y1 + 1e-9):
         raise ConfigError(
             f"config [platform].start: must lie in [area].flight_region, got {[px, py]}"
-        )
-
-
-def _check_mi_lattice(cfg: Config) -> None:
-    """MI's lattice readings carry a total noise variance ``(sigma_n^2 + nugget) pi r^2 / c``
-    (planning.lattice.make_lattice); it cannot be below the nugget."""
-    if cfg.sensor.kind != "infrared" or cfg.field.nugget == 0:
-        return
-    r = cfg.platform.height * math.tan(math.radians(cfg.sensor.fov_deg / 2))
-    (sx, sy), s = cfg.area.size, cfg.static.candidate_spacing
-    cell = (sx / max(1, round(sx / s))) * (sy / max(1, round(sy / s)))
-    if (cfg.sensor.noise_std**2 + cfg.field.nugget) * math.pi * r**2 / cell < cfg.field.nugget:
-        raise ConfigError(
-            f"config [static].candidate_spacing: {s} m is too coarse for [field].nugget = "
-            f"{cfg.field.nugget} degC^2 (MI's lattice readings would need less noise than "
-            f"the nugget); lower the spacing"
         )
 
 

@@ -75,7 +75,8 @@ class Lattice:
     radius
         The candidate readings' footprint radius (m).
     spacing
-        The lattice spacing (m) as configured.
+        The lattice's spacing (m): ``static.candidate_spacing``, or the taper if that
+        is finer (:func:`fieldsense.planning.lattice.make_lattice`).
     taper
         ``rho`` (m) of the soft exclusion.
     """

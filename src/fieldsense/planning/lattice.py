@@ -46,28 +46,24 @@ def make_lattice(
     standing for its cell of area ``c``, so its total noise variance (sensor noise plus the
     ``nugget``, degC^2) is ``(sigma_n^2 + nugget) pi scale^2 / c``; the soft exclusion's
     width ``rho`` is ``scale`` (m). ``scale`` defaults to the footprint radius at
-    ``height`` (DESIGN section 6); a point sensor has none, and then ``scale`` is the
-    spacing and ``pi scale^2`` the cell (one reading per lattice point, spacing-dependent).
-
-    Raises
-    ------
-    ValueError
-        When the nugget alone exceeds that total (a coarse lattice and a large nugget).
+    ``height`` (DESIGN section 6). The lattice is laid at ``min(spacing, scale)``: a
+    coarser one would resolve the taper only to ``exp(-2 pi^2 scale^2 / spacing^2)``
+    (4e-4 at 0.25 m for the default 0.157 m), enough for the near-ties of a symmetric
+    start to follow the lattice; at ``spacing <= scale`` it is below 1e-8. A point
+    sensor has no scale: there the taper is the spacing and ``pi scale^2`` the cell (one
+    reading per lattice point, spacing-dependent).
     """
-    pts = lattice_points(area, spacing)
-    nx, ny = lattice_shape(area, spacing)
-    cell = (area.size[0] / nx) * (area.size[1] / ny)
     radius = sensor.footprint_radius(height)
     rho = scale if scale is not None else radius
+    quad = min(spacing, rho) if rho > 0 else spacing
+    pts = lattice_points(area, quad)
+    nx, ny = lattice_shape(area, quad)
+    cell = (area.size[0] / nx) * (area.size[1] / ny)
     per_reading = math.pi * rho**2 if rho > 0 else cell
     if rho <= 0:
         rho = spacing
     base = observe(sensor, Poses.nadir(pts, height))
+    # cell <= ~scale^2 < pi scale^2, so the total exceeds the nugget: the noise stays positive
     total = (base.noise_var + nugget) * per_reading / cell
-    if np.any(total < nugget):
-        raise ValueError(
-            f"[static] candidate_spacing = {spacing} m: the MI lattice's readings would need "
-            f"less noise than the nugget ({nugget} degC^2); lower the spacing"
-        )
     readings = Readings(base.footprint, total - nugget)
-    return Lattice(readings, readings.footprint.centres(), radius, spacing, rho)
+    return Lattice(readings, readings.footprint.centres(), radius, quad, rho)
