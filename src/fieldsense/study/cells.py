@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from functools import lru_cache
@@ -122,6 +123,12 @@ def _placement(text: str, count: int, layout: int = 0) -> Placement:
     return place_static(cfg, count, offset=layout_offset(cfg, layout))
 
 
+def placement_of(text: str, count: int, layout: int = 0) -> Placement:
+    """The greedy-MI placement of ``count`` static nodes of static layout ``layout`` (cached;
+    shared by the cells of that count)."""
+    return _placement(text, count, layout if count > 0 else 0)
+
+
 @lru_cache(maxsize=2)
 def _sampler(text: str) -> GridSampler:
     cfg = _config(text)
@@ -147,9 +154,26 @@ def prepare(text: str, static: int, planner: str, layout: int = 0) -> Cell:
 
 @lru_cache(maxsize=2)
 def _prepare(text: str, static: int, planner: str, layout: int) -> Cell:
+    return build(text, static, planner, layout, placement_of(text, static, layout))
+
+
+_BUILT = threading.local()
+
+
+def built() -> int:
+    """How many cells :func:`build` has prepared in this thread (a study prepares each of
+    its cells once, whatever the number of workers: tests/test_study.py counts them)."""
+    return int(getattr(_BUILT, "cells", 0))
+
+
+def build(text: str, static: int, planner: str, layout: int, placement: Placement) -> Cell:
+    """Prepare cell ``(static, planner)`` of static layout ``layout`` (0 without static
+    nodes) from its static ``placement`` (:func:`placement_of`); not cached, see
+    :func:`prepare`. The plan and gains are computed with whatever BLAS threads the caller
+    allows; a study's workers allow one, so the cells do not depend on the machine."""
+    _BUILT.cells = built() + 1
     cfg = _config(text)
     area = area_from_config(cfg)
-    placement = _placement(text, static, layout)
     prior = prior_from_config(cfg)
     s_read = static_readings(cfg, placement.poses)
     prob = problem(cfg, prior.condition(s_read))
@@ -193,13 +217,16 @@ def _gains(
     return tuple(gains), np.array(m1), np.array(oo)
 
 
-def static_std_at_readings(text: str, static: int, planner: str, layout: int = 0) -> Array:
+def static_std_at_readings(
+    text: str, static: int, planner: str, layout: int = 0, cell: Cell | None = None
+) -> Array:
     """``[at readings, over the region]`` (degC): the static network's posterior std alone
     (known mean, Eq. 5) averaged over the mobile readings' centres (nearest grid cell) and
     over the scored cells; the paper's remark that the greedy planners measure where the
-    static-only variance is high compares the two."""
+    static-only variance is high compares the two. ``cell``: the cell already prepared
+    (default: :func:`prepare` it)."""
     cfg = _config(text)
-    cell = prepare(text, static, planner, layout)
+    cell = prepare(text, static, planner, layout) if cell is None else cell
     area = area_from_config(cfg)
     n_static = int(cell.bounds[0])
     std = cell.prior.condition(cell.readings[:n_static]).prior_std(area)
@@ -251,21 +278,25 @@ def run_noise(cfg: Config, cell: Cell, runs: NDArray[np.intp]) -> Array:
 
 
 def simulate_chunk(
-    text: str, static: int, planner: str, runs: NDArray[np.intp], layout: int = 0
+    text: str,
+    static: int,
+    planner: str,
+    runs: NDArray[np.intp],
+    layout: int = 0,
+    cell: Cell | None = None,
 ) -> tuple[Array, Array]:
     """RMSE ``(len(runs), T)`` (degC) over the scored cells of the runs (all of static
     layout ``layout``) and their final mean maps ``(len(runs), ny, nx)``; computed with one
     BLAS thread (parallelism is across runs, and the numbers then do not depend on the
-    machine's thread count)."""
+    machine's thread count). ``cell``: the cell already prepared (default: :func:`prepare`
+    it, with one BLAS thread)."""
     with _single_thread_blas():
-        return _simulate_chunk(text, static, planner, runs, layout)
+        cell = prepare(text, static, planner, layout) if cell is None else cell
+        return _simulate_chunk(text, cell, runs)
 
 
-def _simulate_chunk(
-    text: str, static: int, planner: str, runs: NDArray[np.intp], layout: int
-) -> tuple[Array, Array]:
+def _simulate_chunk(text: str, cell: Cell, runs: NDArray[np.intp]) -> tuple[Array, Array]:
     cfg = _config(text)
-    cell = prepare(text, static, planner, layout)
     area = area_from_config(cfg)
     fields = run_fields(text, runs)
     values = cell.sampling @ fields.reshape(len(runs), -1).T + run_noise(cfg, cell, runs)

@@ -32,12 +32,26 @@ from fieldsense.errors import InputError, OutputError
 from fieldsense.gp.prior import area_from_config
 from fieldsense.io.tables import atomic_path
 from fieldsense.study.cells import (
+    Cell,
+    _single_thread_blas,
+    built,
     cell_config,
     config_text,
     layout_blocks,
     prepare,
     simulate_chunk,
     static_std_at_readings,
+)
+from fieldsense.study.prepared import (
+    CellKey,
+    CellStore,
+    DamagedCellError,
+    Shared,
+    cells_of,
+    key_of,
+    load,
+    placements,
+    prepare_job,
 )
 
 CHUNK = 25
@@ -77,17 +91,20 @@ def tasks_of(cfg: Config, runs: int) -> list[Task]:
     ]
 
 
-def run_task(text: str, task: Task) -> dict[str, Any]:
+def run_task(text: str, task: Task, cell: Cell | None = None) -> dict[str, Any]:
     """Compute one task (in a worker): RMSE of its runs; at the start of a layout's block,
-    the static-only std at the mobile readings; run 0's final map if it has it."""
+    the static-only std at the mobile readings; run 0's final map if it has it. ``cell``:
+    the task's cell, prepared (default: :func:`~fieldsense.study.cells.prepare` it here)."""
+    if cell is None:
+        with _single_thread_blas():  # as the workers prepare: the same numbers
+            cell = prepare(text, task.static, task.planner, task.layout)
     runs = np.arange(task.start, task.stop)
-    rmse, finals = simulate_chunk(text, task.static, task.planner, runs, task.layout)
+    rmse, finals = simulate_chunk(text, task.static, task.planner, runs, task.layout, cell)
     out: dict[str, Any] = {"rmse": rmse}
     cfg = cell_config(text)
     if task.start == layout_blocks(cfg.study.layouts, cfg.study.runs)[task.layout][0]:
-        out["seeking"] = static_std_at_readings(text, task.static, task.planner, task.layout)
-    if task.start == 0:  # what the figures show of this cell
-        cell = prepare(text, task.static, task.planner)
+        out["seeking"] = static_std_at_readings(text, task.static, task.planner, task.layout, cell)
+    if task.start == 0:  # what the figures show of this cell (layout 0)
         static = cell.prior.condition(cell.readings[: int(cell.bounds[0])])
         area = area_from_config(cell_config(text))
         out |= {
@@ -113,6 +130,8 @@ class Store:
         self.dir = out / "parts"
         self.key = hashlib.sha256(text.encode()).hexdigest()
         self.damaged: list[Path] = []
+        self.prepared = 0  # cells prepared by the last run_tasks, in whichever process
+        self.reused = 0  # cells it read back from the folder
         manifest = self.dir / "manifest.json"
         if manifest.exists():
             try:
@@ -176,6 +195,14 @@ class Store:
             return {k: data[k] for k in data.files}
 
 
+def run_job(text: str, task: Task, ref: str, source: Path | bytes) -> tuple[dict[str, Any], int]:
+    """:func:`run_task` in a worker, on its cell's stored preparation ``ref`` (a file, or
+    its bytes on a Dask worker): its result and how many cells it prepared (none)."""
+    before = built()
+    result = run_task(text, task, load(ref, source))
+    return result, built() - before
+
+
 def _sound(path: Path, tail: str) -> bool:
     """Whether a part's bytes match the digest in its name (``tail``: ``.<digest>.npz``),
     or, for a part without one (``.npz``), whether every array reads back."""
@@ -203,36 +230,54 @@ def run_tasks(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    announce: Callable[[str], None] | None = None,
 ) -> Store:
-    """Compute every missing task, saving each as it finishes; see the module docstring."""
+    """Compute every missing task, saving each as it finishes; see the module docstring.
+    The cells the missing tasks need are prepared first, each once, on the same workers
+    (:mod:`fieldsense.study.prepared`); the store returned counts them (``prepared``: by
+    this call, in whichever process; ``reused``: read back from the folder)."""
     text = config_text(cfg)
     client = _connect(scheduler) if scheduler else None
     store = Store(out, text)
+    cells = CellStore(store.dir, text)
     todo = [t for t in tasks_of(cfg, runs) if not store.done(t)]
-    damaged = store.set_aside()
-    if damaged:
-        print(
-            f"{damaged} damaged part{'s' * (damaged > 1)} in "
-            f"{store.dir} (checksum mismatch or unreadable) set aside as *.damaged; "
-            "computing them again",
-            file=sys.stderr,
+    needed = cells_of(todo)
+    stored = {k: p for k in needed if (p := cells.find(k)) is not None}
+    _report_damaged(store.set_aside(), store.dir, "part", "computing them")
+    _report_damaged(cells.set_aside(), cells.dir, "cell preparation", "preparing them")
+    missing = placements(text, [k for k in needed if k not in stored])
+    store.reused = len(stored)
+    if announce and needed:
+        announce(
+            f"study: {len(missing)} of {len(needed)} cells to prepare (plan, readings, "
+            f"gains), once each, shared by the workers; {len(stored)} read back from "
+            f"{cells.dir}"
         )
     total = len(cfg.study.static_counts) * len(cfg.study.planners) * runs
     done_runs = total - sum(t.stop - t.start for t in todo)
     if progress:
         progress(done_runs, total)
-    results = _dask(client, text, todo) if client is not None else _local(workers, text, todo)
+    shared = Shared(cells, stored, missing)
+    results = (
+        _dask(client, text, todo, shared)
+        if client is not None
+        else _local(workers, text, todo, shared)
+    )
     why = ""
     try:
         with closing(results):
-            for task, result in results:
-                store.save(task, result)
-                done_runs += task.stop - task.start
+            for item, result, prepared in results:
+                store.prepared += prepared
+                if isinstance(item, CellKey):
+                    cells.save(item, result)
+                    continue
+                store.save(item, result)
+                done_runs += item.stop - item.start
                 if progress:
                     progress(done_runs, total)
     except KeyboardInterrupt:
         why = "interrupted"
-    except StudyInterruptedError as exc:
+    except (StudyInterruptedError, DamagedCellError) as exc:
         why = str(exc)
     except OSError as exc:
         why = f"cannot write the results ({exc.strerror or exc})"
@@ -246,10 +291,25 @@ def run_tasks(
     return store
 
 
+def _report_damaged(n: int, folder: Path, what: str, again: str) -> None:
+    if n:
+        print(
+            f"{n} damaged {what}{'s' * (n > 1)} in {folder} (checksum mismatch or "
+            f"unreadable) set aside as *.damaged; {again} again",
+            file=sys.stderr,
+        )
+
+
+Event = tuple["Task | CellKey", Any, int]
+"""A finished job: a task and its result, or a cell and its preparation's bytes; and how
+many cells the job prepared."""
+
+
 def _local(
-    workers: int | None, text: str, todo: list[Task]
-) -> Generator[tuple[Task, dict[str, Any]], None, None]:
-    """Local processes (spawned, one BLAS thread each), results as they finish."""
+    workers: int | None, text: str, todo: list[Task], shared: Shared
+) -> Generator[Event, None, None]:
+    """Local processes (spawned, one BLAS thread each), jobs as they finish: the missing
+    cells' preparations first, each cell's tasks once its preparation is written."""
     from concurrent.futures.process import BrokenProcessPool
 
     if not todo:
@@ -260,21 +320,34 @@ def _local(
     pool = ProcessPoolExecutor(
         max_workers=n, mp_context=get_context("spawn"), initializer=_ignore_interrupts
     )
+    cells = shared.cells
+    preps = list(shared.missing)
+    sources = dict(shared.stored)
+    ready, waiting = shared.split(todo)
     try:
-        pending: dict[Future[dict[str, Any]], Task] = {}
-        queue = list(reversed(todo))
-        while queue or pending:
-            while queue and len(pending) < 2 * n:
-                task = queue.pop()
+        pending: dict[Future[tuple[Any, int]], Task | CellKey] = {}
+        while preps or ready or pending:
+            while (preps or ready) and len(pending) < 2 * n:
                 with _interrupts_held():  # a worker may start here: it must not see Ctrl-C
-                    pending[pool.submit(run_task, text, task)] = task
+                    if preps:
+                        key = preps.pop(0)
+                        args: tuple[Any, ...] = (key, shared.missing[key], cells.ref(key))
+                        pending[pool.submit(prepare_job, text, *args)] = key
+                    else:
+                        task = ready.pop(0)
+                        ref, path = cells.ref(key_of(task)), sources[key_of(task)]
+                        pending[pool.submit(run_job, text, task, ref, path)] = task
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
-                task = pending.pop(fut)
+                item = pending.pop(fut)
                 try:
-                    yield task, fut.result()
+                    result, prepared = fut.result()
                 except BrokenProcessPool:
                     raise StudyInterruptedError("a worker process died") from None
+                yield item, result, prepared  # a preparation is written before resuming
+                if isinstance(item, CellKey):
+                    sources[item] = cells.path(item, result)
+                    ready += waiting.pop(item, [])
     except BaseException:
         # Ctrl-C or a failure here: the workers' unfinished tasks are not wanted; stop them
         # rather than wait (the pool has no public way, hence its process table)
@@ -327,18 +400,38 @@ def _connect(address: str) -> Any:
         raise InputError(f"--scheduler {address}: cannot connect ({exc})") from None
 
 
-def _dask(
-    client: Any, text: str, todo: list[Task]
-) -> Generator[tuple[Task, dict[str, Any]], None, None]:
-    """Tasks on the Dask cluster behind ``client``, results as they finish."""
+def _dask(client: Any, text: str, todo: list[Task], shared: Shared) -> Generator[Event, None, None]:
+    """Jobs on the Dask cluster behind ``client``, as they finish: each missing cell is
+    prepared once on some worker and its bytes passed by Dask to the workers running its
+    tasks (stored cells are scattered from here); each preparation also comes back here
+    to be written."""
     from distributed import as_completed
 
     try:
-        futures = {client.submit(run_task, text, t, pure=False): t for t in todo}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+        cells = shared.cells
+        data: dict[CellKey, Any] = {}
+        jobs: dict[Any, Task | CellKey] = {}
+        for key, place in shared.missing.items():
+            prep = client.submit(
+                prepare_job, text, key, place, cells.ref(key), pure=False, priority=1
+            )
+            jobs[prep] = key
+            data[key] = client.submit(_bytes_of, prep, pure=False, priority=1)
+        for key, path in shared.stored.items():
+            data[key] = client.scatter(path.read_bytes())
+        for t in todo:
+            ref = cells.ref(key_of(t))
+            jobs[client.submit(run_job, text, t, ref, data[key_of(t)], pure=False)] = t
+        for fut in as_completed(list(jobs)):
+            result, prepared = fut.result()
+            yield jobs[fut], result, prepared
     finally:
         client.close()
+
+
+def _bytes_of(prepared: tuple[bytes, int]) -> bytes:
+    """A preparation's bytes (on the Dask worker that holds them)."""
+    return prepared[0]
 
 
 def print_progress() -> Callable[[int, int], None]:

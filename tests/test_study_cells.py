@@ -1,0 +1,107 @@
+"""A study prepares each cell once, shares it with every worker and reuses it on resume
+(issue 11, item 4): counted in the workers themselves, local processes and Dask alike."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fieldsense.config import Config, from_mapping
+from fieldsense.study.cells import config_text
+from fieldsense.study.report import collect
+from fieldsense.study.runner import run_task, run_tasks, tasks_of
+
+# test_study.py's small study (2 x 2 m, 10 s at 5 Hz, 0 and 3 nodes) with two static
+# layouts: 3 cells without nodes (the layout does not matter) + 3 planners x 2 layouts
+SMALL = """
+[area]
+size = [2.0, 2.0]
+resolution = 0.1
+flight_region = [[0.3, 0.3], [1.7, 1.7]]
+[platform]
+start = [1.0, 1.0]
+budget_s = 10.0
+[sensor]
+rate_hz = 5.0
+[static]
+candidate_spacing = 0.25
+[study]
+runs = 30
+static_counts = [0, 3]
+layouts = 2
+"""
+RUNS = 30
+CELLS = 3 + 3 * 2
+
+
+@pytest.fixture
+def cfg() -> Config:
+    return from_mapping(tomllib.loads(SMALL))
+
+
+def _rmse(cfg: Config, out: Path) -> np.ndarray:
+    return collect(cfg, run_tasks(cfg, out, RUNS, workers=1), RUNS).rmse
+
+
+def _clear_parts(out: Path) -> None:
+    for part in (out / "parts").glob("*.npz"):
+        part.unlink()
+
+
+def test_each_cell_is_prepared_once_and_a_resumed_study_reuses_it(
+    cfg: Config, tmp_path: Path
+) -> None:
+    """Two local workers: every cell prepared once in all (the workers count what they
+    prepare, the runs' tasks included), stored once; a task computed alone in this
+    process, preparing its cell itself, gives the same numbers bitwise. Resumed with every
+    part gone and one preparation damaged, only that one is prepared again, and the
+    numbers are bitwise the same."""
+    out = tmp_path / "study"
+    store = run_tasks(cfg, out, RUNS, workers=2)
+    assert (store.prepared, store.reused) == (CELLS, 0)
+    files = sorted((out / "parts" / "cells").glob("*.pkl"))
+    assert len(files) == CELLS
+    first = collect(cfg, store, RUNS).rmse
+    assert not np.isnan(first).any()
+    tasks = tasks_of(cfg, RUNS)
+    for task in (tasks[0], tasks[-1]):  # no nodes, layout 0; three nodes, layout 1
+        alone = run_task(config_text(cfg), task)["rmse"]
+        np.testing.assert_array_equal(alone, store.load(task)["rmse"])
+
+    _clear_parts(out)
+    data = bytearray(files[0].read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    files[0].write_bytes(bytes(data))
+    again = run_tasks(cfg, out, RUNS, workers=2)
+    assert (again.prepared, again.reused) == (1, CELLS - 1)
+    assert files[0].with_name(files[0].name + ".damaged").exists()
+    assert len(list((out / "parts" / "cells").glob("*.pkl"))) == CELLS
+    np.testing.assert_array_equal(collect(cfg, again, RUNS).rmse, first)
+
+    _clear_parts(out)
+    last = run_tasks(cfg, out, RUNS, workers=1)
+    assert (last.prepared, last.reused) == (0, CELLS)
+    np.testing.assert_array_equal(collect(cfg, last, RUNS).rmse, first)
+
+
+def test_a_dask_cluster_prepares_each_cell_once(cfg: Config, tmp_path: Path) -> None:
+    """Two Dask worker processes: each cell prepared once on the cluster (counted on the
+    workers), its preparation written here; a local resume then prepares nothing and the
+    numbers equal a study from scratch on one local worker, bitwise."""
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "dask"
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        store = run_tasks(cfg, out, RUNS, scheduler=cluster.scheduler_address)
+    assert (store.prepared, store.reused) == (CELLS, 0)
+    assert len(list((out / "parts" / "cells").glob("*.pkl"))) == CELLS
+    dask_rmse = collect(cfg, store, RUNS).rmse
+    _clear_parts(out)
+    local = run_tasks(cfg, out, RUNS, workers=2)
+    assert (local.prepared, local.reused) == (0, CELLS)
+    np.testing.assert_array_equal(collect(cfg, local, RUNS).rmse, dask_rmse)
+    np.testing.assert_array_equal(_rmse(cfg, tmp_path / "fresh"), dask_rmse)
