@@ -98,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             progress=None if args.quiet else print_progress(),
+            announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
         )
     except StudyInterruptedError as exc:
         print(f"fieldsense simulate: {exc}", file=sys.stderr)

@@ -1,12 +1,12 @@
 """Monte-Carlo studies (DESIGN section 8; paper Fig. 8): static counts x planners x runs.
 
 For each static-node count and planner (a *cell*) everything that depends on statistics
-only is computed once: the static placement (greedy MI), the plan, the readings' poses, the
-sparse map from a gridded field to readings, and (spectral solver) the batches' Kalman
-gains. Each run then draws its own field and noise, and the posterior mean at every
-decision step follows from the gains in ``O(M n)`` per run, batched over runs; the RMSE of
-the mean against the field is recorded at every step (``t = 0`` is after the static
-readings, before the flight).
+only is computed once (per study, shared by its workers: :mod:`fieldsense.study.prepared`):
+the static placement (greedy MI), the plan, the readings' poses, the sparse map from a
+gridded field to readings, and (spectral solver) the batches' Kalman gains. Each run then
+draws its own field and noise, and the posterior mean at every decision step follows from
+the gains in ``O(M n)`` per run, batched over runs; the RMSE of the mean against the field
+is recorded at every step (``t = 0`` is after the static readings, before the flight).
 
 Seeds. Run ``r`` draws its field from ``default_rng([seed, 0, r])``: the same field for every
 cell, so that planners and static counts are compared on common fields. Its constant mean

@@ -6,6 +6,8 @@ so the numbers never depend on it. Each finished task is written at once to
 keeps them, and running the same command again computes only the missing tasks. The
 parts are keyed by the configuration: a folder holding another study is refused. Each
 part carries a checksum in its name; a damaged part is set aside and computed again.
+The cells the tasks need are prepared first, once per study, on the same workers, and
+shared with every task of their runs (:mod:`fieldsense.study.prepared`).
 """
 
 from __future__ import annotations
