@@ -153,6 +153,7 @@ class CellStore:
         self.dir = parts / "cells"
         self.text = text
         self.damaged: list[Path] = []
+        self.written: dict[CellKey, Path] = {}
 
     def key(self, key: CellKey) -> str:
         """The first hex digits of the SHA-256 of what determines the cell."""
@@ -194,6 +195,7 @@ class CellStore:
             raise OutputError(f"{self.dir}: cannot be created ({exc.strerror or exc})") from None
         with atomic_path(path) as tmp:
             tmp.write_bytes(data)
+        self.written[key] = path
         return path
 
     def set_aside(self) -> int:

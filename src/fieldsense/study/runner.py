@@ -348,7 +348,7 @@ def _local(
                     raise StudyInterruptedError("a worker process died") from None
                 yield item, result, prepared  # a preparation is written before resuming
                 if isinstance(item, CellKey):
-                    sources[item] = cells.path(item, result)
+                    sources[item] = cells.written[item]
                     ready += waiting.pop(item, [])
     except BaseException:
         # Ctrl-C or a failure here: the workers' unfinished tasks are not wanted; stop them
