@@ -170,7 +170,10 @@ def test_resume_after_a_killed_run_gives_the_uninterrupted_results(
     parts = out / "parts"
     kept = len(list(parts.glob("*.npz")))
     assert 0 < kept < 2 * 3 * 8  # killed part-way
-    assert not list(parts.glob(".*.tmp"))  # no half-written part is left to be trusted
+    # A kill during an atomic write may leave its temporary file (never under a part's
+    # name); add a half-written one of our own so that the resume must not trust either.
+    first = sorted(parts.glob("*.npz"))[0]
+    (parts / f".{first.name}.half.tmp").write_bytes(first.read_bytes()[:100])
     assert main(["simulate", str(big), "--out", str(out), "--quiet"]) == 0
     fresh = tmp_path / "fresh"
     assert main(["simulate", str(big), "--out", str(fresh), "--quiet"]) == 0
