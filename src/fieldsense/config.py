@@ -177,6 +177,14 @@ class PlannerConfig:
     learn_period_s: float = _key(
         10.0, "s", "of flight between refits when learn = true", "number", "> 0", _positive
     )
+    horizon: int = _key(
+        8,
+        "",
+        "decisions the horizon planner looks ahead (1: greedy MI)",
+        "int",
+        "in [1, 100]",
+        lambda v: 1 <= v <= 100,
+    )
 
 
 @dataclass(frozen=True)
@@ -219,7 +227,11 @@ class StudyConfig:
         200, "", "Monte-Carlo runs per (static count, planner)", "int", ">= 1", lambda v: v >= 1
     )
     planners: tuple[str, ...] = _key(
-        ("grid", "entropy", "mi"), "", "grid | entropy | mi", "choices", "grid|entropy|mi"
+        ("grid", "entropy", "mi"),
+        "",
+        "grid | entropy | mi | horizon",
+        "choices",
+        "grid|entropy|mi|horizon",
     )
     static_counts: tuple[int, ...] = _key(
         (0, 10, 20),

@@ -22,9 +22,10 @@ def add_parser(sub: Any) -> None:
 def _options(c: argparse.ArgumentParser) -> None:
     c.add_argument(
         "--planner",
-        choices=["grid", "entropy", "mi"],
+        choices=["grid", "entropy", "mi", "horizon"],
         default="mi",
-        help="fixed grid, greedy maximum entropy or greedy mutual information (default: mi)",
+        help="fixed grid, greedy maximum entropy, greedy mutual information or receding-horizon "
+        "MI ([planner] horizon decisions ahead) (default: mi)",
     )
     c.add_argument(
         "--nodes",

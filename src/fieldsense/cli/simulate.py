@@ -109,6 +109,9 @@ def run(args: argparse.Namespace) -> int:
     if verdicts:
         write_csv(out / "claims.csv", verdicts)
     figures = write_figures(out, cfg, res)
+    from fieldsense.study.dominance import summary_lines, write_dominance
+
+    dominance = write_dominance(out, res)
     n = res.rmse.shape[0] * res.rmse.shape[1] * res.rmse.shape[2]
     print(
         f"{n} runs in {time.perf_counter() - tic:.0f} s; wrote {out / 'results.nc'}, "
@@ -117,6 +120,10 @@ def run(args: argparse.Namespace) -> int:
     for v in verdicts:
         where = f" ({v['static']} static)" if v["static"] != "" else ""
         print(f"claim {v['claim']}{where}: {v['statement']}: {v['confirmed']} — {v['numbers']}")
+    if dominance:
+        print("wrote dominance.csv and dominance.png (horizon − best other planner)")
+        for line in summary_lines(dominance):
+            print(line)
     return 0
 
 

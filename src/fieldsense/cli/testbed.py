@@ -37,7 +37,7 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     c.add_argument(
         "--fly",
-        choices=["grid", "entropy", "mi"],
+        choices=["grid", "entropy", "mi", "horizon"],
         help="also fly this planner's path over each floor (planned on [field])",
     )
     c.add_argument("--quiet", action="store_true", help="no progress bar")

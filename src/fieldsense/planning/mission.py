@@ -20,17 +20,19 @@ from fieldsense.planning.placement import Placement, place
 from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
+from fieldsense.planning.planners.horizon import HorizonPlanner
 from fieldsense.sensing.readings import Readings, observe
 
 PLANNERS: dict[str, Callable[[], Planner]] = {
     "grid": GridPlanner,
     "entropy": lambda: GreedyPlanner("entropy"),
     "mi": lambda: GreedyPlanner("mi"),
+    "horizon": HorizonPlanner,
 }
 
 
 def make_planner(name: str) -> Planner:
-    """The planner called ``name`` (``grid``, ``entropy`` or ``mi``)."""
+    """The planner called ``name`` (``grid``, ``entropy``, ``mi`` or ``horizon``)."""
     try:
         return PLANNERS[name]()
     except KeyError:

@@ -16,7 +16,7 @@ the standard normal deviate from ``default_rng([seed, 3, r])``; for ``mean_std =
 unchanged) it is ``mean`` as well. The static readings' noise of run ``r`` with ``c`` nodes
 comes from ``default_rng([seed, 1, c, r])`` (common to the planners, whose static readings
 are the same), the mobile readings' from ``default_rng([seed, 2, c, i_p, r])`` with ``i_p``
-the planner's index in ``("grid", "entropy", "mi")``. A run's numbers therefore do not
+the planner's index in ``("grid", "entropy", "mi", "horizon")``. A run's numbers therefore do not
 depend on how runs are grouped or on how many workers compute them.
 
 Layouts. With ``[study] layouts = L`` the runs are split into ``L`` consecutive blocks
@@ -50,13 +50,13 @@ from fieldsense.planning.placement import Placement
 from fieldsense.planning.planners.base import Plan
 from fieldsense.sensing.readings import Readings, sampling_matrix
 
-PLANNER_INDEX = {"grid": 0, "entropy": 1, "mi": 2}
+PLANNER_INDEX = {"grid": 0, "entropy": 1, "mi": 2, "horizon": 3}
 STUDY_SEEDS = (
     "field of run r: numpy default_rng([seed, 0, r]); its mean: mean + mean_std * z, z the "
     "standard normal of default_rng([seed, 3, r]) (mean itself for mean_std = 0 or inf); "
     "static readings' noise of run r with c "
     "static nodes: default_rng([seed, 1, c, r]); mobile readings' noise of run r in cell "
-    "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2 for grid, entropy, mi; "
+    "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2, 3 for grid, entropy, mi, horizon; "
     "static layout b >= 1: candidate lattice offset default_rng([seed, 4, b]).uniform(-s/2, "
     "s/2, 2), s = static.candidate_spacing; run r uses layout r * layouts // runs"
 )

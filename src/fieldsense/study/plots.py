@@ -11,8 +11,13 @@ from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.viz import area_extent, figure, save
 
-COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green"}
-LABELS = {"grid": "fixed grid", "entropy": "greedy max. entropy", "mi": "greedy MI"}
+COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green", "horizon": "tab:red"}
+LABELS = {
+    "grid": "fixed grid",
+    "entropy": "greedy max. entropy",
+    "mi": "greedy MI",
+    "horizon": "receding-horizon MI",
+}
 
 
 def rmse_figure(
@@ -120,3 +125,28 @@ def final_maps_figure(
         fig.colorbar(im, ax=axes[i, -1], shrink=0.85, label="temperature (°C)")
     fig.suptitle("Final estimates of run 0")
     save(fig, path, dpi=110)
+
+
+def margin_figure(path: Path, rows: Sequence[Mapping[str, object]]) -> None:
+    """A planner's paired margin to the best other planner over time (``dominance.csv``
+    rows): the mean difference with a +-2 SE band, one panel per static count."""
+    statics = sorted({int(str(r["static"])) for r in rows})
+    fig, axes = figure(
+        1, len(statics), figsize=(4.6 * len(statics), 3.4), sharey=True, squeeze=False
+    )
+    for ax, c in zip(axes[0], statics, strict=True):
+        mine = [r for r in rows if int(str(r["static"])) == c]
+        t = np.array([float(str(r["time_s"])) for r in mine])
+        d = np.array([float(str(r["difference_degC"])) for r in mine])
+        se = np.nan_to_num(np.array([float(str(r["se_degC"])) for r in mine]))
+        colour = COLOURS.get(str(mine[0]["planner"]))
+        ax.axhline(0.0, color="black", lw=0.8)
+        ax.plot(t, d, color=colour)
+        ax.fill_between(t, d - 2 * se, d + 2 * se, color=colour, alpha=0.25, lw=0)
+        ax.set_title(f"{c} static nodes")
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3)
+    name = LABELS.get(str(rows[0]["planner"]), str(rows[0]["planner"]))
+    axes[0, 0].set_ylabel("RMSE difference (°C)")
+    fig.suptitle(f"{name} − best other planner at each time: paired mean ± 2 SE (below 0: ahead)")
+    save(fig, path, dpi=120)

@@ -16,8 +16,13 @@ from fieldsense.geometry.area import Area
 from fieldsense.gp.prior import area_from_config
 from fieldsense.study.testbed import Calibration, TestbedResults
 
-COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green"}
-LABELS = {"grid": "fixed grid", "entropy": "greedy max. entropy", "mi": "greedy MI"}
+COLOURS = {"grid": "tab:blue", "entropy": "tab:orange", "mi": "tab:green", "horizon": "tab:red"}
+LABELS = {
+    "grid": "fixed grid",
+    "entropy": "greedy max. entropy",
+    "mi": "greedy MI",
+    "horizon": "receding-horizon MI",
+}
 
 
 def _figure(width: float, height: float) -> Any:
