@@ -56,7 +56,8 @@ STUDY_SEEDS = (
     "standard normal of default_rng([seed, 3, r]) (mean itself for mean_std = 0 or inf); "
     "static readings' noise of run r with c "
     "static nodes: default_rng([seed, 1, c, r]); mobile readings' noise of run r in cell "
-    "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2, 3 for grid, entropy, mi, horizon; "
+    "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2, 3 for grid, entropy, "
+    "mi, horizon; "
     "static layout b >= 1: candidate lattice offset default_rng([seed, 4, b]).uniform(-s/2, "
     "s/2, 2), s = static.candidate_spacing; run r uses layout r * layouts // runs"
 )
