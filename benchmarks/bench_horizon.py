@@ -15,6 +15,7 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from functools import partial
 
 from fieldsense.config import Config
 from fieldsense.gp.prior import prior_from_config
@@ -61,7 +62,7 @@ def main() -> None:
         ]
         make_planner("grid").plan(prob)  # warm-up
         for planner in planners:
-            med, times = median_time(lambda p=planner: p.plan(prob), args.repeats)
+            med, times = median_time(partial(planner.plan, prob), args.repeats)
             depth = prob.planner.horizon if args.horizon is None else args.horizon
             name = planner.name + (f" (H = {depth})" if planner.name == "horizon" else "")
             print(
