@@ -25,12 +25,14 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.fleet import FleetGreedy, FleetGrid, FleetPlan
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
+from fieldsense.planning.planners.horizon import HorizonPlanner
 from fieldsense.sensing.readings import Readings, observe
 
 PLANNERS: dict[str, Callable[[], Planner]] = {
     "grid": GridPlanner,
     "entropy": lambda: GreedyPlanner("entropy"),
     "mi": lambda: GreedyPlanner("mi"),
+    "horizon": HorizonPlanner,
 }
 
 
@@ -43,7 +45,7 @@ FLEET_PLANNERS: dict[str, Callable[[], FleetGreedy | FleetGrid]] = {
 
 
 def make_planner(name: str) -> Planner:
-    """The planner called ``name`` (``grid``, ``entropy`` or ``mi``)."""
+    """The planner called ``name`` (``grid``, ``entropy``, ``mi`` or ``horizon``)."""
     try:
         return PLANNERS[name]()
     except KeyError:
