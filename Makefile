@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-oldest-opencv lint bench clean
+.PHONY: demo test test-oldest-opencv lint bench peers-env peers clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,5 +38,18 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scoring.py
 	$(BIN)/python benchmarks/bench_scoring.py --bag
 
+# benchmarks/peers.py in its own venv (TensorFlow, GPflow, GPy, Pyomo): not part of `make test`.
+PEERS := .venv-peers
+$(PEERS)/.installed: pyproject.toml benchmarks/peers/constraints.txt
+	$(PYTHON) -m venv $(PEERS)
+	$(PEERS)/bin/pip install --quiet --upgrade pip
+	$(PEERS)/bin/pip install --quiet -e ".[peers]" -c benchmarks/peers/constraints.txt
+	touch $(PEERS)/.installed
+
+peers-env: $(PEERS)/.installed
+
+peers: peers-env
+	PYTHONPATH=src $(PEERS)/bin/python benchmarks/peers.py
+
 clean:
-	rm -rf $(VENV) $(OLDEST) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(OLDEST) $(PEERS) out .pytest_cache .mypy_cache .ruff_cache
