@@ -44,6 +44,8 @@ $(PEERS)/.installed: pyproject.toml benchmarks/peers/constraints.txt
 	$(PYTHON) -m venv $(PEERS)
 	$(PEERS)/bin/pip install --quiet --upgrade pip
 	$(PEERS)/bin/pip install --quiet -e ".[peers]" -c benchmarks/peers/constraints.txt
+	$(PEERS)/bin/pip install --quiet --no-deps "GPy>=1.14.2,<1.15" "paramz==0.9.6"
+	@command -v glpsol >/dev/null || echo "chama needs GLPK: apt-get install glpk-utils"
 	touch $(PEERS)/.installed
 
 peers-env: $(PEERS)/.installed

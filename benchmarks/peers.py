@@ -32,12 +32,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import resource
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -98,7 +100,7 @@ def child_main(tool: str, kernel: str, n: int, out: Path) -> None:
     except MemoryError:
         res = {"error": "out of memory (over the address-space cap)", "capped": True}
     except Exception as exc:  # a peer's failure is reported, not hidden
-        res = {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"}
+        res = {"error": f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:160]}"}
     res["rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print("RESULT " + json.dumps(res), flush=True)
 
@@ -135,8 +137,11 @@ def spawn(tool: str, kernel: str, n: int, out: Path, args: argparse.Namespace) -
     return res
 
 
-def run_estimation(args: argparse.Namespace, work: Path) -> list[Result]:
-    """Every (kernel, N, tool) row; contenders interleaved within each round."""
+def run_estimation(
+    args: argparse.Namespace, work: Path, save: Callable[[list[Result]], None]
+) -> list[Result]:
+    """Every (kernel, N, tool) row; contenders interleaved within each round; ``save`` is
+    called with the rows so far after each (kernel, N), so an interrupted run keeps them."""
     rows: list[Result] = []
     for kernel in args.kernels:
         capped_at: dict[str, int] = {}
@@ -154,6 +159,7 @@ def run_estimation(args: argparse.Namespace, work: Path) -> list[Result]:
                         capped_at[tool] = n
                     print(f"  {kernel} N={n} {tool}: {_brief(res)}", flush=True)
             rows += _summarise(kernel, n, runs, capped_at, work, args)
+            save(rows)
     return rows
 
 
@@ -244,6 +250,10 @@ def run_placement(args: argparse.Namespace, work: Path) -> list[Result]:
     return rows
 
 
+def _caps(args: argparse.Namespace) -> str:
+    return f"{args.max_memory_gb:g} GB address space, {args.max_seconds:g} s"
+
+
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line."""
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
@@ -261,6 +271,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--report-only", action="store_true", help="redo table and plot from JSON")
     p.add_argument("--tag", default="", help="suffix of the JSON file (runs side by side)")
     p.add_argument("--inputs", default="", help="with --report-only: JSON files to merge")
+    p.add_argument(
+        "--salvage", nargs=2, metavar=("LOG", "WORKDIR"), help="rebuild an interrupted run"
+    )
     p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     args.sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -271,9 +284,62 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def salvage(log: Path, work: Path, args: argparse.Namespace) -> Result:
+    """The estimation results of an interrupted run, rebuilt from its log (one line per run:
+    time, memory and load, or the reason) and its work directory (the maps of each tool's
+    last run). The note of ``fieldsense:METHOD`` is the solver that method picks for the
+    kernel over the area (it does not depend on N); the other tools' notes are fixed."""
+    text = log.read_text().splitlines()
+    line = re.compile(r"^  (\w+) N=(\d+) (\S+): (.*)$")
+    timed = re.compile(r"^([\d.]+) s, ([\d.]+) GB, load ([\d.]+)$")
+    runs: dict[tuple[str, int], dict[str, list[Result]]] = {}
+    capped_at: dict[str, int] = {}
+    for raw in text:
+        m = line.match(raw)
+        if not m:
+            continue
+        kernel, n, tool, rest = m.group(1), int(m.group(2)), m.group(3), m.group(4)
+        t = timed.match(rest)
+        res: Result = {"error": rest, "load": None}
+        if t:
+            note = _note(tool, kernel)
+            res = {"time": float(t.group(1)), "rss_gb": float(t.group(2)), "note": note}
+            res.update(load=float(t.group(3)), blas="1 thread per process (threadpoolctl)")
+        elif "cap" in rest:
+            capped_at.setdefault(tool, n)
+        runs.setdefault((kernel, n), {}).setdefault(tool, []).append(res)
+    rows: list[Result] = []
+    stopped = {"error": "not run: the run was stopped before this tool", "load": None}
+    for (kernel, n), by_tool in runs.items():
+        for tool in args.tools:
+            if tool not in by_tool and not (tool in capped_at and capped_at[tool] < n):
+                by_tool[tool] = [stopped]
+        ordered = {t: by_tool.get(t, []) for t in args.tools}
+        rows += _summarise(kernel, n, ordered, capped_at, work, args)
+    return {"machine": text[0].removeprefix("machine: "), "estimation": rows}
+
+
+def _note(tool: str, kernel: str) -> str:
+    if tool.startswith("fieldsense:"):
+        from fieldsense.gp.prior import make_prior
+
+        method = tool.split(":", 1)[1]
+        prior = make_prior(peers_estimate.model(kernel), [0, 0], [4, 4], method=method)
+        return peers_estimate.solver_name(prior)
+    return {
+        "cholesky": "exact",
+        "sklearn": "fixed kernel",
+        "gstools": "pseudo_inv=False",
+        "pykrige-vectorized": "ordinary kriging",
+        "pykrige-c50": "ordinary kriging, 50 nearest",
+        "gpy": "fixed",
+    }[tool]
+
+
 def merge(parts: list[Result]) -> Result:
     """Several runs' results as one (e.g. small and large N run side by side)."""
-    est = [r for p in parts for r in p.get("estimation", [])]
+    latest = {(r["kernel"], r["n"], r["tool"]): r for p in parts for r in p.get("estimation", [])}
+    est = list(latest.values())  # a later file's row replaces an earlier one's
     kernels = list(peers_estimate.KERNELS)
     est.sort(key=lambda r: (kernels.index(r["kernel"]), r["n"]))
     return {
@@ -281,7 +347,7 @@ def merge(parts: list[Result]) -> Result:
         "tolerance": parts[0]["tolerance"],
         "caps": " | ".join(dict.fromkeys(p["caps"] for p in parts)),
         "estimation": est,
-        "placement": [r for p in parts for r in p.get("placement", [])],
+        "placement": list({r["tool"]: r for p in parts for r in p.get("placement", [])}.values()),
     }
 
 
@@ -294,6 +360,13 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / f"peers{args.tag}.json"
+    if args.salvage:
+        log, work = args.salvage
+        found = salvage(Path(log), Path(work), args)
+        results = {"tolerance": args.tolerance, "caps": _caps(args), **found}
+        results["machine"] += " (rebuilt from the log of an interrupted run)"
+        peers_report.write_json(results_path, results)
+        return
     if args.report_only:
         results = merge([json.loads(Path(f).read_text()) for f in args.inputs.split(",")])
     else:
@@ -302,12 +375,16 @@ def main(argv: list[str] | None = None) -> None:
             "machine": f"{os.cpu_count()} cores, load average at start {load[0]:.2f}, "
             f"{load[1]:.2f}, {load[2]:.2f} (shared machine)",
             "tolerance": args.tolerance,
-            "caps": f"{args.max_memory_gb:g} GB address space, {args.max_seconds:g} s",
+            "caps": _caps(args),
         }
         print(f"machine: {results['machine']}", flush=True)
+
+        def save(rows: list[Result]) -> None:
+            peers_report.write_json(results_path, {**results, "estimation": rows})
+
         with tempfile.TemporaryDirectory(prefix="peers-") as tmp:
             if "estimation" in args.part:
-                results["estimation"] = run_estimation(args, Path(tmp))
+                results["estimation"] = run_estimation(args, Path(tmp), save)
             if "placement" in args.part:
                 results["placement"] = run_placement(args, Path(tmp))
         load = os.getloadavg()

@@ -168,7 +168,10 @@ def pykrige(kernel: str, n: int, backend: str) -> Maps:
     from pykrige.ok import OrdinaryKriging
 
     xy, v, cells = problem(n)
-    ok = OrdinaryKriging(xy[:, 0], xy[:, 1], v, **_pk_model(kernel))
+    args = _pk_model(kernel)
+    if backend == "C" and args["variogram_model"] == "custom":
+        raise RuntimeError(f"PyKrige's C backend has no {kernel} (custom variograms are Python)")
+    ok = OrdinaryKriging(xy[:, 0], xy[:, 1], v, **args)
     extra = {} if backend == "vectorized" else {"n_closest_points": 50}
     z, ss = ok.execute("points", cells[:, 0], cells[:, 1], backend=backend, **extra)
     std = np.sqrt(np.maximum(np.asarray(ss) - NOISE**2, 0.0))

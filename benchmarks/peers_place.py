@@ -8,7 +8,7 @@ readings with noise std 0.5 degC.
   fieldsense ``place`` (lazy greedy MI, Krause et al. 2008) with ``auto`` and ``dense``
   solvers; sgptools ``ContinuousSGP`` (inducing points of a sparse GP optimised on the ELBO,
   Jakkala & Akella 2024) snapped to the candidates; chama ``CoverageFormulation`` (a MIP
-  maximising the candidates covered, solved by HiGHS through Pyomo), a candidate covering
+  maximising the candidates covered, solved by GLPK through Pyomo), a candidate covering
   those within the distance at which one reading halves the prior variance.
 * Path: an informative path of at most 20 m from (2, 2) m inside the area. fieldsense's
   greedy MI planner (``GreedyPlanner("mi")``, 0.3 m/s for 66.7 s) and sgptools'
@@ -38,6 +38,7 @@ from fieldsense.planning.lattice import lattice_points
 
 SILL, RANGE, NOISE = 1.0, 0.646, 0.5
 COUNT, PATH_M, START, SPEED, RATE = 20, 20.0, (2.0, 2.0), 0.3, 31.0
+STEPS = 100  # sgptools L-BFGS-B steps (its default 500 is over the time cap on this machine)
 MODEL = Gaussian(sill=SILL, range=RANGE)
 
 
@@ -158,7 +159,7 @@ def sgptools_place() -> tuple[NDArray[np.intp], str]:
 
     cand = candidates()
     method = ContinuousSGP(COUNT, cand, _gpflow_kernel(), NOISE**2, X_candidates=cand)
-    sol = np.asarray(method.optimize(max_steps=500)).reshape(-1, 2)
+    sol = np.asarray(method.optimize(max_steps=STEPS)).reshape(-1, 2)
     d = np.linalg.norm(sol[:, None, :] - cand[None, :, :], axis=2)
     return np.argmin(d, axis=1).astype(np.intp), "ContinuousSGP (ELBO), snapped to candidates"
 
@@ -178,13 +179,13 @@ def sgptools_path() -> tuple[Array, str]:
     method = ContinuousSGP(
         COUNT, cand, _gpflow_kernel(), NOISE**2, transform, X_init=np.asarray(route[0])
     )
-    sol = np.asarray(method.optimize(max_steps=500)).reshape(-1, 2)
+    sol = np.asarray(method.optimize(max_steps=STEPS)).reshape(-1, 2)
     return sol, "ContinuousSGP IPP, 20 waypoints, distance budget 20 m"
 
 
 def chama_place() -> tuple[NDArray[np.intp], str]:
-    """chama's coverage MIP (HiGHS): each candidate covers those within the distance at
-    which one reading halves the prior variance."""
+    """chama's coverage MIP (GLPK): each candidate covers those within the distance at
+    which one reading halves the prior variance; GLPK from apt (glpk-utils)."""
     import pandas as pd
     from chama.optimize import CoverageFormulation
 
@@ -195,9 +196,9 @@ def chama_place() -> tuple[NDArray[np.intp], str]:
     d = np.linalg.norm(cand[:, None, :] - cand[None, :, :], axis=2)
     cover = [[f"c{j}" for j in np.nonzero(row <= radius)[0]] for row in d]
     frame = pd.DataFrame({"Sensor": [f"s{i}" for i in range(len(cand))], "Coverage": cover})
-    res = CoverageFormulation().solve(frame, sensor_budget=COUNT, mip_solver_name="appsi_highs")
+    res = CoverageFormulation().solve(frame, sensor_budget=COUNT, mip_solver_name="glpk")
     idx = np.array(sorted(int(s[1:]) for s in res["Sensors"]), dtype=np.intp)
-    return idx, f"coverage MIP (HiGHS), radius {radius:.3f} m"
+    return idx, f"coverage MIP (GLPK), radius {radius:.3f} m"
 
 
 def run(tool: str, out: Path) -> dict[str, Any]:
@@ -230,6 +231,6 @@ def _warm(name: str) -> None:
     elif name == "chama":
         import chama.optimize  # noqa: F401
         import pandas  # noqa: F401
-        from pyomo.contrib import appsi  # noqa: F401
+        import pyomo.environ  # noqa: F401
     else:
         import fieldsense.planning.mission  # noqa: F401
