@@ -4,12 +4,14 @@ peak memory against the number of readings."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
 from fieldsense.io.tables import atomic_write_text
 
 Result = dict[str, Any]
+_TIME_CAP = re.compile(r"over the ([\d.]+) s time cap")
 GOAL = 10.0  # the speed-up over the fastest peer at equal accuracy aimed at (issue 11)
 
 
@@ -95,6 +97,10 @@ def estimation_tables(rows: list[Result], tol: float) -> list[str]:
         else:
             why = "no exact reference" if "dmean" not in me else "no peer ran within it"
             speed_any = f"{anyp['time'] / me['time']:.1f}x (any)" if anyp else "—"
+            caps = [float(m.group(1)) for r in peers if (m := _TIME_CAP.search(r.get("error", "")))]
+            if not timed and caps:
+                why = f"every peer that ran was over the {min(caps):g} s time cap"
+                speed_any = f">= {min(caps) / me['time']:.1f}x"
             out.append(f"| {kernel} | {n:,} | {mine} | {why} | {speed_any} | — | {any_text} |")
     return out
 
