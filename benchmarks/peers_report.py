@@ -162,13 +162,18 @@ def plot(rows: list[Result], path: Path) -> None:
                 continue
             n = [r["n"] for r in pts]
             style = "-o" if tool.startswith("fieldsense") else "--s"
-            axes[0][j].loglog(n, [r["time"] for r in pts], style, ms=3, label=tool)
-            axes[1][j].loglog(n, [r["rss_gb"] for r in pts], style, ms=3, label=tool)
+            how = {"ms": 3, "label": tool, "color": f"C{tools.index(tool) % 10}"}
+            axes[0][j].loglog(n, [r["time"] for r in pts], style, **how)
+            axes[1][j].loglog(n, [r["rss_gb"] for r in pts], style, **how)
         axes[0][j].set_title(kernel)
         axes[1][j].set_xlabel("readings N (80 x 80 = 6,400 cells)")
     axes[0][0].set_ylabel("median wall time (s)")
     axes[1][0].set_ylabel("peak resident memory (GB)")
-    handles, labels = axes[0][0].get_legend_handles_labels()
+    seen: dict[str, Any] = {}  # one legend entry per tool, whichever panel has it
+    for ax in axes.ravel():
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(label, h)
+    labels, handles = list(seen), list(seen.values())
     for ax in axes.ravel():
         ax.grid(True, which="both", alpha=0.3)
     fig.legend(handles, labels, loc="outside right upper", fontsize=7)
