@@ -38,7 +38,7 @@ def test_outdoor_scale_fits_in_a_workstation() -> None:
         ({"sensor": {"rate_hz": 1e8}}, "plan", "[sensor] rate_hz"),
         ({"planner": {"candidates": 10**6}}, "plan", "[planner] candidates"),
         ({"solver": {"max_modes": 10**6}}, "estimate", "[solver] max_modes"),
-        ({"field": {"model": "exponential"}, "sensor": {"rate_hz": 1e4}}, "plan", "rate_hz"),
+        ({"solver": {"method": "dense"}, "sensor": {"rate_hz": 1e4}}, "plan", "rate_hz"),
     ],
 )
 def test_memory_refusal_names_the_estimate_and_the_key(

@@ -356,7 +356,8 @@ def test_estimate_counts_dropped_rows(
     missing, outside = 3 + 1 + 1, 4
     kept = len(t) - missing - outside
     report = stdout.splitlines()
-    assert report[0] == f"{path} (csv): {len(t)} readings read, {kept} kept"
+    assert report[0].startswith("solver: ")  # announced before the work
+    assert report[1] == f"{path} (csv): {len(t)} readings read, {kept} kept"
     assert f"  dropped, missing value (empty or NaN cell): {missing}" in report
     assert f"  dropped, position outside the area: {outside}" in report
     assert "RMSE" not in stdout  # no --truth, no score

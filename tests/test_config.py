@@ -77,6 +77,7 @@ NAN_STD = math.nan  # TOML `nan`: no std
 OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("area", "size"): [[0.0, 4.0], [4.0, -4.0]],  # > 0
     ("area", "resolution"): [0.0, -0.05],  # > 0
+    ("area", "margin"): [-0.1],  # >= 0
     ("field", "model"): ["gauss", "Gaussian"],  # gaussian|exponential|... (exact names)
     ("field", "sill"): [0.0, -36.0],  # > 0
     ("field", "range"): [0.0, -0.646],  # > 0
@@ -97,9 +98,10 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("static", "count"): [-1],  # >= 0
     ("static", "height"): [0.0, -1.8],  # > 0
     ("static", "candidate_spacing"): [0.0, -0.2],  # > 0
-    ("solver", "method"): ["cholesky"],  # auto|dense|spectral
+    ("solver", "method"): ["cholesky"],  # auto|dense|spectral|local
     ("solver", "tolerance"): [0.0, 0.5, -1e-6],  # in (0, 0.1]
     ("solver", "max_modes"): [15, 0],  # >= 16
+    ("solver", "neighbours"): [7, 0],  # >= 8
     ("study", "runs"): [0, -1],  # >= 1
     ("study", "planners"): [[], ["grid", "astar"], ["mi", "mi"]],  # non-empty, known, distinct
     ("study", "static_counts"): [[], [0, -1]],  # non-empty, each >= 0

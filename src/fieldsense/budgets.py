@@ -23,7 +23,6 @@ MAX_STEPS = 1e9
 """Largest number of elementary steps (planner evaluations, readings) a command may imply."""
 
 _CELL_BYTES = 256  # per grid cell: maps, truth, errors, the sampler's padded FFT
-_ROUGH = ("exponential", "spherical", "matern32")  # kernels `auto` fits with the dense solver
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40, "P": 2**50}
 
 
@@ -111,7 +110,7 @@ def memory_needs(cfg: Config, command: str) -> list[Need]:
             "lower [sensor] rate_hz or quadrature, or [platform] budget_s",
         )
     )
-    if cfg.solver.method == "dense" or cfg.field.model in _ROUGH:
+    if cfg.solver.method == "dense":  # `auto` takes the local solver for rough kernels
         out.append(
             Need(
                 f"the dense solver's factor of {readings:.3g} readings",

@@ -70,6 +70,14 @@ class AreaConfig:
         "min and max corner the mobile node may visit (the paper's arena: the whole area)",
         "box",
     )
+    margin: float = _key(
+        1.0,
+        "m",
+        "readings whose footprint reaches farther outside the area are dropped (counted)",
+        "number",
+        ">= 0",
+        _nonnegative,
+    )
 
 
 @dataclass(frozen=True)
@@ -198,7 +206,11 @@ class StaticConfig:
 @dataclass(frozen=True)
 class SolverConfig:
     method: str = _key(
-        "auto", "", "auto | dense | spectral (see docs/solver.md)", "choice", "auto|dense|spectral"
+        "auto",
+        "",
+        "auto | dense | spectral | local (see docs/solver.md)",
+        "choice",
+        "auto|dense|spectral|local",
     )
     tolerance: float = _key(
         1e-6,
@@ -210,6 +222,14 @@ class SolverConfig:
     )
     max_modes: int = _key(
         4096, "", "largest spectral basis 'auto' accepts", "int", ">= 16", lambda v: v >= 16
+    )
+    neighbours: int = _key(
+        256,
+        "",
+        "readings each block of cells is conditioned on by the local solver",
+        "int",
+        ">= 8",
+        lambda v: v >= 8,
     )
 
 

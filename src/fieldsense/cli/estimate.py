@@ -30,9 +30,9 @@ from fieldsense.cli.common import (
 from fieldsense.config import Config, render
 from fieldsense.errors import InputError
 from fieldsense.evaluation.metrics import Calibration, calibration, rmse
-from fieldsense.gp.fusion import condition_in_chunks, extent, observations
+from fieldsense.gp.fusion import condition_in_chunks, dropped_line, extent, observations, within
 from fieldsense.gp.posterior import Estimate
-from fieldsense.gp.prior import area_from_config, prior_from_config
+from fieldsense.gp.prior import area_from_config, describe, prior_from_config
 
 if TYPE_CHECKING:
     from fieldsense._typing import Progress
@@ -149,6 +149,7 @@ def score_from_files(
         start=start,
         where=str(readings),
         attrs={"readings": str(readings), "truth": str(truth)},
+        announce=announce,
     )
     return [*report, *score.lines()]
 
@@ -176,9 +177,16 @@ def estimate_from_files(
     area = area_from_config(cfg)
     table, report, truth_values = read_inputs(cfg, readings, nodes, truth, log, values)
     obs = observations(table.poses(), table.value, cfg, str(readings))
+    obs, keep = within(obs, area, cfg.area.margin)
+    if not np.all(keep):
+        announce(dropped_line(int(np.sum(~keep)), cfg.area.margin))
+    if len(obs) == 0:
+        raise InputError(f"{readings}: no reading lies within [area].margin of the area")
     lower, upper = extent([obs.footprint], area)
-    order = np.argsort(table.t, kind="stable")
+    order = np.argsort(table.t[keep], kind="stable")
     prior = prior_from_config(cfg, lower, upper)
+    solver = describe(prior)
+    announce(solver)  # stated before the work, and in the file
     note = prior.floor_note(cfg.sensor.noise_std)  # stated before the work, and in the file
     if note is not None:
         print(f"fieldsense estimate: {note}", file=sys.stderr)
@@ -195,6 +203,7 @@ def estimate_from_files(
         "readings": str(readings),
         "readings_used": len(obs),
         "solver": type(post).__name__,
+        "solver_description": solver,
         "mean_level_degC": est.level,
     }
     calib = None
@@ -210,6 +219,11 @@ def estimate_from_files(
         attrs["noise_floor"] = note
     write_fields(out, area, variables, attrs=attrs, origin=origin)
     return EstimateResult(est, report, type(post).__name__, score, out, calib)
+
+
+def announce(line: str) -> None:
+    """Print ``line`` (the solver, readings dropped) before the work it describes starts."""
+    print(line, flush=True)
 
 
 HELP = "fuse readings into mean and std maps (NetCDF)"

@@ -58,9 +58,9 @@ from fieldsense.errors import InputError
 from fieldsense.evaluation.flight import FlightScore
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
-from fieldsense.gp.fusion import condition_in_chunks, extent, observations
+from fieldsense.gp.fusion import condition_in_chunks, dropped_line, extent, observations, within
 from fieldsense.gp.posterior import Posterior
-from fieldsense.gp.prior import area_from_config, prior_from_config
+from fieldsense.gp.prior import area_from_config, describe, prior_from_config
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.io.readings import ReadingsTable
 from fieldsense.sensing.readings import Readings
@@ -128,6 +128,7 @@ def evaluate_flight(
     prior: PriorFactory | None = None,
     start: float | None = None,
     where: str = "readings",
+    announce: Callable[[str], None] | None = None,
 ) -> FlightScore:
     """Condition on a flight's readings over time and score each step against ``truth``.
 
@@ -145,6 +146,10 @@ def evaluate_flight(
         The flight's start (s, the readings' clock); default the first mobile reading.
     where
         Name of the readings' source, for error messages.
+    announce
+        Called with the solver's one-line description (:func:`fieldsense.gp.prior.describe`)
+        before any reading is conditioned on, and with the count of readings dropped by
+        ``[area].margin``.
 
     Returns
     -------
@@ -162,11 +167,21 @@ def evaluate_flight(
     if len(readings) == 0:
         raise InputError(f"{where}: no readings to score")
     static, mobile = _split(readings)
-    obs_s = observations(static.poses(), static.value, cfg, where)
-    obs_m = observations(mobile.poses(), mobile.value, cfg, where)
+    margin = cfg.area.margin
+    obs_s, keep_s = within(observations(static.poses(), static.value, cfg, where), area, margin)
+    obs_m, keep_m = within(observations(mobile.poses(), mobile.value, cfg, where), area, margin)
+    dropped = int(np.sum(~keep_s) + np.sum(~keep_m))
+    if dropped and announce is not None:
+        announce(dropped_line(dropped, margin))
+    static, mobile = static.take(np.flatnonzero(keep_s)), mobile.take(np.flatnonzero(keep_m))
+    if len(mobile) == 0 and len(static) == 0:
+        raise InputError(f"{where}: no reading lies within [area].margin of the area")
     lower, upper = extent([obs_s.footprint, obs_m.footprint], area)
     make = prior or (lambda lo, hi: prior_from_config(cfg, lo, hi))
-    post = condition_in_chunks(make(lower, upper), obs_s)
+    post = make(lower, upper)
+    if announce is not None:
+        announce(describe(post))
+    post = condition_in_chunks(post, obs_s)
     static_std = post.prior_std(area)
     t0 = float(start) if start is not None else float((mobile.t if len(mobile) else static.t)[0])
     taus = evaluation_times(
@@ -306,8 +321,11 @@ def score_flight(
     start: float | None = None,
     where: str = "readings",
     attrs: Mapping[str, Any] | None = None,
+    announce: Callable[[str], None] | None = None,
 ) -> FlightScore:
     """:func:`evaluate_flight`, then :func:`write_score` into ``out_dir``."""
-    score = evaluate_flight(cfg, readings, truth, prior=prior, start=start, where=where)
+    score = evaluate_flight(
+        cfg, readings, truth, prior=prior, start=start, where=where, announce=announce
+    )
     write_score(out_dir, cfg, score, attrs)
     return score

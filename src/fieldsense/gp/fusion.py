@@ -3,12 +3,16 @@
 Readings are conditioned on in order, in chunks (each chunk one incremental update), so
 memory stays bounded by the solver's state, not by the number of readings. The prior is
 built over the area grown to cover every reading's footprint, so a tilted sensor looking
-past the border is modelled, not clipped.
+past the border is modelled, not clipped; but only up to ``[area].margin`` metres: a reading
+whose footprint reaches farther out (one bad attitude at 80 degrees of roll lands rays tens
+of metres away) is dropped by :func:`within` and counted, so it cannot inflate the model's
+extent (and the spectral basis with it).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from fieldsense._typing import Array, Progress
 from fieldsense.config import Config
@@ -33,6 +37,24 @@ def observations(poses: Poses, values: Array, cfg: Config, where: str) -> Readin
     except ValueError as exc:
         raise InputError(f"{where}: {exc}") from None
     return Readings(fp, np.full(len(fp), sensor.noise_std**2), values)
+
+
+def within(obs: Readings, area: Area, margin: float) -> tuple[Readings, NDArray[np.bool_]]:
+    """The readings whose footprint (every node with weight) lies within ``margin`` metres
+    of the area, and the mask of those kept."""
+    lo, hi = -margin - 1e-9, np.asarray(area.size, dtype=float) + margin + 1e-9
+    fp = obs.footprint
+    inside = np.all((fp.points >= lo) & (fp.points <= hi), axis=2) | (fp.weights <= 0)
+    keep = np.all(inside, axis=1)
+    return (obs if bool(np.all(keep)) else obs[keep]), keep
+
+
+def dropped_line(dropped: int, margin: float) -> str:
+    """The line reporting readings dropped by :func:`within`."""
+    return (
+        f"dropped {dropped} reading(s) whose footprint reaches more than {margin:g} m outside "
+        f"the area ([area].margin)"
+    )
 
 
 def extent(parts: list[Footprint], area: Area) -> tuple[Array, Array]:

@@ -135,13 +135,21 @@ def check_weight_variances(diag: Array, what: str) -> None:
 
 
 def check_terms(
-    ku: Array, k1: Array, var: Array | None, sill: float, uu: float, oo: float, fix: str = FIX
+    ku: Array,
+    k1: Array,
+    var: Array | None,
+    sill: float,
+    uu: float,
+    oo: float,
+    fix: str = FIX,
+    var_slack: float = 1e-6,
 ) -> None:
     """Refuse map terms that break the Cauchy-Schwarz bounds (see the module docstring).
 
     ``ku = k' C^-1 u``, ``k1 = k' C^-1 1`` and ``var = K(0) - k' C^-1 k`` at some points;
     ``uu``, ``oo`` the summary's ``u' C^-1 u`` and ``1' C^-1 1`` (``nan`` uu: no values);
-    ``fix`` what the refusal suggests.
+    ``fix`` what the refusal suggests; ``var`` may fall below zero by ``var_slack * sill``
+    (rounding; the local solver passes its tables' stated error).
     """
     top = 1.25 * sill  # the spectral kernel may exceed K(0) by its tolerance ([solver], <= 0.1)
     checks = [("k' C^-1 1", k1, math.sqrt(top * max(oo, 0.0)))]
@@ -154,7 +162,7 @@ def check_terms(
                 f"posterior mean: |{name}| reaches {worst:.3g}, above its exact bound "
                 f"{bound:.3g} (rounding); {fix}"
             )
-    if var is not None and var.size and not float(np.min(var)) >= -1e-6 * sill:
+    if var is not None and var.size and not float(np.min(var)) >= -var_slack * sill:
         raise NumericalError(
             f"posterior variance: reaches {float(np.min(var)):.3g} degC^2 < 0 (rounding); {fix}"
         )

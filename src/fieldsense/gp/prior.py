@@ -2,8 +2,9 @@
 
 ``solver.method = "auto"`` takes the spectral solver when a basis within
 ``solver.tolerance`` of the sill fits in ``solver.max_modes`` modes over the extent, and the
-exact dense solver otherwise (rough kernels: exponential, spherical, Matérn 3/2; see
-``docs/solver.md``).
+nearest-neighbour (local) solver otherwise (rough kernels: exponential, spherical, Matérn
+3/2, and Matérn 5/2 at tight tolerances; see ``docs/solver.md``). :func:`describe` is the
+line the commands print before the work: the solver and its accuracy.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from fieldsense.config import Config, ConfigError
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel, make_model
 from fieldsense.gp.dense import DensePosterior
+from fieldsense.gp.local import LocalPosterior
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.sensing.sensors import InfraredSensor, PointSensor, Sensor
@@ -62,11 +64,26 @@ def make_prior(
     method: str = "auto",
     tolerance: float = 1e-6,
     max_modes: int = 4096,
+    neighbours: int = 256,
 ) -> Posterior:
     """The prior GP over the rectangle ``[lower, upper]`` (m) with the chosen solver;
     ``mean_std`` is the prior std of the constant ``mean`` (degC; 0 known, ``inf`` GLS)."""
     if method == "dense":
         return DensePosterior(model, mean, mean_std)
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+
+    def local() -> Posterior:
+        return LocalPosterior.prior(
+            model, lo, hi, neighbours=neighbours, mean=mean, mean_std=mean_std
+        )
+
+    if method == "local":
+        return local()
+    numerical = type(model).spectral_density is CovarianceModel.spectral_density
+    if method == "auto" and numerical:
+        # no closed-form spectrum (spherical): trying a basis costs thousands of numerical
+        # Hankel integrals (minutes), so auto goes to the local solver directly
+        return local()
     basis = SpectralBasis.fit(
         model, np.asarray(lower, float), np.asarray(upper, float), tolerance, max_modes
     )
@@ -74,10 +91,10 @@ def make_prior(
         if method == "spectral":
             raise ConfigError(
                 f"config [solver].method: 'spectral' needs more than {max_modes} modes for the "
-                f"{model.name} model at tolerance {tolerance}; use 'dense' or 'auto', or raise "
-                f"[solver].tolerance or max_modes"
+                f"{model.name} model at tolerance {tolerance}; use 'local', 'dense' or 'auto', "
+                f"or raise [solver].tolerance or max_modes"
             )
-        return DensePosterior(model, mean, mean_std)
+        return local()
     return SpectralPosterior.prior(model, basis, mean, mean_std)
 
 
@@ -97,4 +114,18 @@ def prior_from_config(
         method=s.method,
         tolerance=s.tolerance,
         max_modes=s.max_modes,
+        neighbours=s.neighbours,
     )
+
+
+def describe(post: Posterior) -> str:
+    """One line naming the solver of ``post`` and its accuracy, printed before the work."""
+    if isinstance(post, LocalPosterior):
+        return post.describe()
+    if isinstance(post, SpectralPosterior):
+        b = post.basis
+        return (
+            f"solver: spectral ({post.model.name}), {b.modes[0]} x {b.modes[1]} modes, "
+            f"measured kernel error {b.kernel_error:.1e} of the sill (docs/solver.md)"
+        )
+    return f"solver: dense ({post.model.name}), exact (docs/solver.md)"

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
+from scipy.linalg import blas, lapack
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
@@ -111,7 +111,10 @@ class SpectralBasis:
         self.check_inside(fp.points[fp.weights > 0])
         fx = self.axis(fp.points[..., 0], 0)
         fy = self.axis(fp.points[..., 1], 1)
-        h = np.matmul((fx * fp.weights[..., None]).transpose(0, 2, 1), fy)  # (n, J_x, J_y)
+        if fp.weights.shape[1] == 1:  # one node: an outer product per reading
+            h = (fx[:, 0, :] * fp.weights)[:, :, None] * fy[:, 0, None, :]
+        else:
+            h = np.matmul((fx * fp.weights[..., None]).transpose(0, 2, 1), fy)  # (n, J_x, J_y)
         return np.asarray(h.reshape(len(fp), -1) * self.scale, dtype=np.float64)
 
     def point_features(self, xy: Array) -> Array:
@@ -236,16 +239,36 @@ def _kernel_error(
     return float(np.max(np.abs(approx - exact)) / model.sill)
 
 
-def _cho_factor(a: Array, what: str) -> tuple[Array, bool]:
-    """``scipy.linalg.cho_factor`` (lower), refusing a matrix rounding left indefinite."""
-    try:
-        c, lower = linalg.cho_factor(a, lower=True)
-    except linalg.LinAlgError:
+def _cholesky(a: Array, what: str, lower_filled: bool = False) -> Array:
+    """Lower Cholesky factor (LAPACK ``dpotrf``), refusing a matrix rounding left indefinite;
+    only the lower triangle of ``a`` is read when ``lower_filled``."""
+    c, info = lapack.dpotrf(a if lower_filled else np.asfortranarray(a), lower=1, clean=1)
+    if info != 0:
         raise NumericalError(
             f"spectral solver: the {what} is not positive definite in double precision; "
             f"{SPECTRAL_FIX}"
-        ) from None
-    return np.asarray(c, dtype=np.float64), bool(lower)
+        )
+    return np.asarray(c, dtype=np.float64)
+
+
+def _inverse(chol: Array, what: str) -> Array:
+    """Symmetric inverse from a lower Cholesky factor (LAPACK ``dpotri``, ``2 M^3 / 3``)."""
+    inv, info = lapack.dpotri(chol, lower=1)
+    if info != 0:
+        raise NumericalError(
+            f"spectral solver: the {what} is singular in double precision; {SPECTRAL_FIX}"
+        )
+    out = inv + inv.T  # dpotri leaves the upper triangle of the (clean) factor: zeros
+    out[np.diag_indices_from(out)] *= 0.5
+    return np.asarray(out, dtype=np.float64)
+
+
+def flop_floor(n: int, m: int) -> float:
+    """Floating-point operations an information-form update of ``n`` readings in ``m``
+    modes cannot avoid: the rank-``n`` update ``n m^2``, one Cholesky ``m^3 / 3`` and the
+    inverse from it ``2 m^3 / 3`` (the benchmark divides by the machine's measured dgemm
+    rate to print the time floor beside the time)."""
+    return float(n) * m * m + m**3 / 3 + 2 * m**3 / 3
 
 
 @dataclass(frozen=True)
@@ -373,31 +396,34 @@ class SpectralPosterior(Posterior):
 
         The batch's ``S`` is never formed: ``log|S| = log|R| + log|P| + log|Sigma|`` (matrix
         determinant lemma) and ``e' S^-1 e = e' R^-1 e - g' P^-1 g`` with ``g = H' R^-1 e``.
+        ``H' R^-1 H`` is one symmetric rank-k update (``dsyrk``, ``k M^2`` flops) and the
+        inverses come from the Cholesky factors (``dpotri``); every product of the update runs
+        in scipy's BLAS, so the hot loop uses one BLAS runtime (see :func:`flop_floor`).
         """
-        eye = np.eye(self.basis.size)
+        m = self.basis.size
         prior = self.summary.n == 0  # Sigma = I: no factorisation needed
-        old = (eye, True) if prior else _cho_factor(self.sigma, "posterior covariance")
-        prec = eye.copy() if prior else linalg.cho_solve(old, eye)
-        Hr = H / r[:, None]
-        prec = prec + H.T @ Hr
-        new = _cho_factor(0.5 * (prec + prec.T), "information matrix")
-        sigma = linalg.cho_solve(new, eye)
-        logdet = (
-            float(np.sum(np.log(r)))
-            + 2 * float(np.sum(np.log(np.diag(new[0]))))
-            + 2 * float(np.sum(np.log(np.diag(old[0]))))
-        )
+        if prior:
+            prec, old_logdet = np.eye(m, order="F"), 0.0
+        else:
+            old = _cholesky(self.sigma, "posterior covariance")
+            old_logdet = 2 * float(np.sum(np.log(np.diag(old))))
+            prec = _inverse(old, "posterior covariance")
+        hs = np.asfortranarray((H / np.sqrt(r)[:, None]).T)  # (M, k), columns h_i / sqrt(r_i)
+        prec = blas.dsyrk(1.0, hs, beta=1.0, c=prec, trans=0, lower=1, overwrite_c=1)
+        new = _cholesky(prec, "information matrix", lower_filled=True)
+        sigma = _inverse(new, "information matrix")
+        logdet = float(np.sum(np.log(r))) + 2 * float(np.sum(np.log(np.diag(new)))) + old_logdet
 
         def quad(a: Array, b: Array) -> float:
-            ga, gb = Hr.T @ a, Hr.T @ b
-            return float(a @ (b / r) - ga @ linalg.cho_solve(new, gb))
+            ga = blas.dgemv(1.0, hs, a / np.sqrt(r))
+            gb = ga if b is a else blas.dgemv(1.0, hs, b / np.sqrt(r))
+            pa = lapack.dpotrs(new, gb, lower=1)[0]
+            return float(a @ (b / r) - ga @ pa)
 
         oo = quad(e1, e1)
         if eu is None:
-            return 0.5 * (sigma + sigma.T), self.summary.add(len(r), logdet, None, None, oo)
-        return 0.5 * (sigma + sigma.T), self.summary.add(
-            len(r), logdet, quad(eu, eu), quad(e1, eu), oo
-        )
+            return sigma, self.summary.add(len(r), logdet, None, None, oo)
+        return sigma, self.summary.add(len(r), logdet, quad(eu, eu), quad(e1, eu), oo)
 
     def covariance(self, a: Footprint, b: Footprint | None = None) -> Array:
         ha = self.basis.features(a)

@@ -1,0 +1,91 @@
+"""The spectral path against its flop floor: 5,000 point readings into the 80 x 80 maps.
+
+Run: ``.venv/bin/python benchmarks/bench_spectral.py [--repeats N] [--threads T]``.
+
+The floor is the work no implementation of the information-form update can skip
+(:func:`fieldsense.gp.spectral.flop_floor`: the rank-``N`` update ``N M^2``, one Cholesky
+``M^3 / 3``, the inverse from it ``2 M^3 / 3``; plus the std map's largest separable
+product ``2 n_x J_x M``), divided by the dgemm rate measured here on a 1,500 x 1,500 product
+with the same BLAS and threads. The target (issue 11) is a time within 2x of that floor.
+BLAS threads are pinned with threadpoolctl and printed; the machine may be shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+from scipy.linalg import blas
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from fieldsense.config import Config
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.fields import GridSampler
+from fieldsense.gp.prior import area_from_config, make_prior, model_from_config
+from fieldsense.gp.spectral import SpectralPosterior, flop_floor
+from fieldsense.sensing.readings import field_values, observe
+from fieldsense.sensing.sensors import PointSensor
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time (s) of ``repeats`` calls after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def dgemm_rate(repeats: int) -> float:
+    """Measured dgemm rate (flop/s) of scipy's BLAS on a 1,500 x 1,500 product."""
+    a = np.asfortranarray(np.random.default_rng(0).standard_normal((1500, 1500)))
+    t = median_time(lambda: blas.dgemm(1.0, a, a), repeats)
+    return 2 * 1500**3 / t
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    threadpool_limits(args.threads)
+    pools = [
+        f"{i['internal_api']} {i['num_threads']} thr ({i['filepath']})" for i in threadpool_info()
+    ]
+    print(f"BLAS pools: {'; '.join(pools)}; machine may be shared")
+    cfg = Config()
+    area = area_from_config(cfg)
+    model = model_from_config(cfg)
+    rng = np.random.default_rng(1)
+    truth = GridSampler.build(model, area).sample(rng, 1, 30.0)[0]
+    xy = rng.uniform(0.0, 4.0, (5000, 2))
+    readings = observe(PointSensor(cfg.sensor.noise_std), Poses.nadir(xy, 1.0))
+    readings = readings.with_values(
+        field_values(truth, area, readings.footprint) + rng.normal(0, 0.5, len(xy))
+    )
+    prior = make_prior(model, [0.0, 0.0], [4.0, 4.0], mean=30.0)
+    assert isinstance(prior, SpectralPosterior)
+    m, (jx, _) = prior.basis.size, prior.basis.modes
+
+    def run() -> object:
+        return prior.condition(readings).predict(area)
+
+    t = median_time(run, args.repeats)
+    rate = dgemm_rate(args.repeats)
+    flops = flop_floor(len(readings), m) + 2 * area.shape[1] * jx * m
+    floor = flops / rate
+    ratio = t / floor
+    print(
+        f"spectral, 5,000 point readings -> 80 x 80 mean and std, M = {m}: {1e3 * t:.1f} ms; "
+        f"floor {flops / 1e9:.2f} GFLOP at the measured dgemm {rate / 1e9:.1f} GFLOP/s = "
+        f"{1e3 * floor:.1f} ms; ratio {ratio:.2f} (target <= 2: {'PASS' if ratio <= 2 else 'FAIL'})"
+    )
+
+
+if __name__ == "__main__":
+    main()

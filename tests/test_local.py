@@ -1,0 +1,176 @@
+"""The nearest-neighbour solver against the exact dense posterior (the oracle: Eqs. 4-7 from
+the kernel at every pair of quadrature nodes, itself checked against scikit-learn in
+test_posterior.py), on sub-problems small enough to compute exactly."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fieldsense.config import Config, SolverConfig
+from fieldsense.geometry.area import Area
+from fieldsense.geometry.poses import Poses
+from fieldsense.gp.covariance import CovarianceModel, make_model
+from fieldsense.gp.dense import DensePosterior, footprint_covariance
+from fieldsense.gp.fusion import within
+from fieldsense.gp.local import LocalPosterior
+from fieldsense.gp.prior import describe, make_prior
+from fieldsense.gp.spectral import SpectralPosterior
+from fieldsense.gp.tables import Tables
+from fieldsense.sensing.readings import Readings, observe
+from fieldsense.sensing.sensors import InfraredSensor, PointSensor
+
+AREA = Area((4.0, 4.0), 0.25)
+LOWER, UPPER = np.array([-0.5, -0.5]), np.array([4.5, 4.5])
+SENSOR = InfraredSensor(n_theta=3, n_phi=6)
+
+
+def _readings(model_name: str, n: int, seed: int) -> tuple[CovarianceModel, Readings]:
+    """``n`` nadir readings at random places with values drawn from the model itself
+    (exact covariance of Eq. 7 plus noise), mean 0.3 degC."""
+    rng = np.random.default_rng(seed)
+    model = make_model(model_name, 1.0, 0.646, 0.0)
+    obs = observe(SENSOR, Poses.nadir(rng.uniform(0.0, 4.0, (n, 2)), 1.8))
+    c = footprint_covariance(model, obs.footprint, obs.footprint) + np.diag(obs.noise_var)
+    return model, obs.with_values(np.linalg.cholesky(c) @ rng.standard_normal(n) + 0.3)
+
+
+def _points(model_name: str, n: int, seed: int) -> tuple[CovarianceModel, Readings]:
+    """``n`` point readings (noise 0.5) at random places, values drawn from the model;
+    point-to-point covariances are the kernel itself, so the tables add no error."""
+    rng = np.random.default_rng(seed)
+    model = make_model(model_name, 1.0, 0.646, 0.0)
+    obs = observe(PointSensor(0.5), Poses.nadir(rng.uniform(0.0, 4.0, (n, 2)), 1.0))
+    c = model.matrix(obs.footprint.centres(), nugget=False) + np.diag(obs.noise_var)
+    return model, obs.with_values(np.linalg.cholesky(c) @ rng.standard_normal(n) + 0.3)
+
+
+@pytest.mark.parametrize(
+    ("name", "mean_std"), [("exponential", 0.0), ("matern32", 1.0), ("spherical", math.inf)]
+)
+def test_exact_when_every_reading_is_a_neighbour(name: str, mean_std: float) -> None:
+    """n <= neighbours with exact covariances: every block sees every reading and the
+    summary is the exact one, so maps, level and likelihood equal the dense oracle's under
+    each mean prior (known, N(0.3, 1), GLS) to rounding."""
+    model, obs = _points(name, 120, 1)
+    exact = DensePosterior(model, 0.3, mean_std).condition(obs)
+    local = LocalPosterior.prior(model, LOWER, UPPER, mean=0.3, mean_std=mean_std)
+    local = local.condition(obs[:70]).condition(obs[70:])  # incremental, as fusion does
+    want, got = exact.predict(AREA), local.predict(AREA)
+    assert np.max(np.abs(got.mean - want.mean)) < 1e-9
+    assert np.max(np.abs(got.std - want.std)) < 1e-9
+    assert got.level == pytest.approx(want.level, abs=1e-9)
+    assert got.level_std == pytest.approx(want.level_std, abs=1e-9)
+    assert local.log_marginal_likelihood() == pytest.approx(
+        exact.log_marginal_likelihood(), abs=1e-8
+    )
+
+
+def test_exact_footprints_when_tables_are_off() -> None:
+    """Infrared readings, tables' tolerance below any table's error: every footprint pair
+    is summed node by node (gp.tables) and the solver equals the dense oracle."""
+    model, obs = _readings("exponential", 40, 3)
+    exact = DensePosterior(model, 0.0, math.inf).condition(obs).predict(AREA)
+    local = LocalPosterior.prior(model, LOWER, UPPER, tol=1e-12, mean_std=math.inf)
+    est = local.condition(obs).predict(AREA)
+    assert local.tables.tables == {}
+    assert np.max(np.abs(est.mean - exact.mean)) < 1e-9
+    assert np.max(np.abs(est.std - exact.std)) < 1e-9
+
+
+@pytest.mark.parametrize("name", ["exponential", "matern52"])
+def test_std_never_below_exact_and_mean_within_its_variance(name: str) -> None:
+    """n = 400 point readings, 48 neighbours, known mean, exact covariances. Theorem:
+    conditioning on a subset cannot lower a Gaussian variance, so std >= exact (to
+    rounding). Law of total variance: over fields drawn from the model, the mean's
+    difference at a cell is N(0, var_local - var_exact), so it stays within 5 of those std
+    (the bound of docs/solver.md; P(|Z| > 5) = 5.7e-7 per cell)."""
+    model, obs = _points(name, 400, 2)
+    exact = DensePosterior(model, 0.3).condition(obs).predict(AREA)
+    local = LocalPosterior.prior(model, LOWER, UPPER, neighbours=48, mean=0.3).condition(obs)
+    est = local.predict(AREA)
+    assert np.min(est.std - exact.std) > -1e-9
+    gap = np.sqrt(np.maximum(est.std**2 - exact.std**2, 0.0))
+    assert np.all(np.abs(est.mean - exact.mean) <= 5.0 * gap + 1e-9)
+    assert np.max(gap) > 1e-4  # the subsets do differ from all readings: not the exact case
+
+
+@pytest.mark.parametrize("mean_std", [1.0, math.inf])
+def test_unknown_mean_with_fewer_neighbours(mean_std: float) -> None:
+    """Prior or GLS mean, 600 point readings, 64 neighbours: the level (Vecchia summary)
+    within the bound of docs/solver.md, half the exact level's standard error, and its
+    standard error within 10 %; the std within 0.01 sqrt(sill) of the exact one."""
+    model, obs = _points("matern32", 600, 4)
+    exact = DensePosterior(model, 0.3, mean_std).condition(obs).predict(AREA)
+    local = LocalPosterior.prior(model, LOWER, UPPER, neighbours=64, mean=0.3, mean_std=mean_std)
+    est = local.condition(obs).predict(AREA)
+    assert abs(est.level - exact.level) <= 0.5 * exact.level_std
+    assert est.level_std == pytest.approx(exact.level_std, rel=0.1)
+    assert np.max(np.abs(est.std - exact.std)) < 0.01
+
+
+@pytest.mark.parametrize("name", ["exponential", "matern52"])
+def test_tables_error_bound(name: str) -> None:
+    """Infrared readings with the default tables (tolerance 3e-3 of the sill), every reading
+    a neighbour: maps within the bound of docs/solver.md, 20 x the tables' measured error
+    times sqrt(sill) on the mean and 2 x times the sill on the variance (sill 1 here)."""
+    model, obs = _readings(name, 120, 1)
+    exact = DensePosterior(model, 0.0, math.inf).condition(obs).predict(AREA)
+    local = LocalPosterior.prior(model, LOWER, UPPER, mean_std=math.inf).condition(obs)
+    est = local.predict(AREA)
+    err = local.tables.error
+    assert 0 < err <= 3e-3
+    assert np.max(np.abs(est.mean - exact.mean)) <= 20 * err
+    assert np.max(np.abs(est.std**2 - exact.std**2)) <= 2 * err
+
+
+def test_tables_match_exact_footprint_covariance() -> None:
+    """Tabulated Eq. 7 against the node-by-node sum at random pairs (not the check pairs)."""
+    model = make_model("matern32", 2.0, 0.646, 0.0)
+    rng = np.random.default_rng(5)
+    fp = SENSOR.footprint(Poses.nadir(rng.uniform(0.0, 4.0, (64, 2)), 1.8))
+    tables = Tables(model, 6.0, 3e-3)
+    ids = tables.classify(fp)
+    assert np.all(ids == ids[0])
+    assert ids[0] > 0
+    got, todo = tables.matrix(ids, fp.centres(), ids, fp.centres())
+    want = footprint_covariance(model, fp, fp)
+    assert todo is None
+    assert np.max(np.abs(got - want)) <= 3e-3 * model.sill
+
+
+def test_tilted_readings_are_summed_exactly() -> None:
+    """Readings of rare shapes (tilted) are irregular: their covariances are the exact sums."""
+    model = make_model("exponential", 1.0, 0.646, 0.0)
+    rng = np.random.default_rng(6)
+    facing = np.column_stack([rng.normal(0, 0.2, 10), rng.normal(0, 0.2, 10), -np.ones(10)])
+    poses = Poses(np.column_stack([rng.uniform(1, 3, (10, 2)), np.full(10, 1.8)]), facing)
+    obs = observe(SENSOR, poses, rng.normal(size=10))
+    local = LocalPosterior.prior(model, LOWER, UPPER).condition(obs)
+    want = DensePosterior(model).condition(obs).covariance(obs.footprint)
+    assert np.max(np.abs(local.covariance(obs.footprint) - want)) < 1e-10
+
+
+def test_auto_takes_local_for_rough_kernels_and_says_so() -> None:
+    for name in ("exponential", "matern32", "spherical"):
+        prior = make_prior(make_model(name, 1.0, 0.646), LOWER, UPPER)
+        assert isinstance(prior, LocalPosterior)
+        assert describe(prior).startswith("solver: nearest-neighbour")
+    smooth = make_prior(make_model("gaussian", 1.0, 0.646), LOWER, UPPER)
+    assert isinstance(smooth, SpectralPosterior)
+    assert "modes" in describe(smooth)
+    assert SolverConfig().neighbours == 256
+
+
+def test_within_drops_a_reading_that_looks_far_outside() -> None:
+    """One reading at 80 degrees of roll lands far away: dropped and counted."""
+    cfg = Config()
+    roll = np.radians(80.0)
+    facing = np.array([[0.0, 0.0, -1.0], [0.0, np.sin(roll), -np.cos(roll)]])
+    poses = Poses(np.array([[2.0, 2.0, 1.8], [2.0, 2.0, 1.8]]), facing)
+    obs = observe(SENSOR, poses, np.zeros(2))
+    kept, keep = within(obs, AREA, cfg.area.margin)
+    assert keep.tolist() == [True, False]
+    assert len(kept) == 1
