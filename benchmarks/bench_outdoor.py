@@ -1,6 +1,7 @@
 """The outdoor case for every kernel: mean and std maps of 640,000 cells from 55,800 readings.
 
-Run: ``.venv/bin/python benchmarks/bench_outdoor.py [--kernels exponential,...] [--check]``.
+Run: ``.venv/bin/python benchmarks/bench_outdoor.py [--kernels exponential,...] [--repeats N]
+[--check]``.
 
 200 x 200 m at 0.25 m; a 30-minute lawnmower flight at 31 Hz (55,800 infrared readings,
 nadir from 30 m, lines 10 m apart, 2.2 m/s); 50 static nodes at random places, 2 m high;
@@ -20,7 +21,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -131,9 +134,26 @@ def _check(model: CovarianceModel, obs: Readings) -> dict[str, object]:
     }
 
 
+def _fresh(kernel: str, check: bool) -> dict[str, float] | None:
+    """One run of ``kernel`` in a fresh process; its result, or None (the reason printed)."""
+    cmd = [sys.executable, __file__, "--one", kernel] + (["--check"] if check else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    lines = proc.stdout.splitlines()
+    res = [json.loads(x[7:]) for x in lines if x.startswith("RESULT ")]
+    if proc.returncode or not res:
+        print(f"  {kernel}: failed: {proc.stderr.strip().splitlines()[-1:]}", flush=True)
+        return None
+    for line in lines:
+        if not line.startswith("RESULT "):
+            print(line, flush=True)
+    out: dict[str, float] = res[0]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kernels", default=",".join(KERNELS))
+    parser.add_argument("--repeats", type=int, default=3, help="fresh runs per kernel")
     parser.add_argument("--check", action="store_true", help="compare with dense on 20 x 20 m")
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -145,32 +165,39 @@ def main() -> None:
     blas = {i["internal_api"]: i["num_threads"] for i in threadpool_info()}
     print(
         f"outdoor: 200 x 200 m at 0.25 m (640,000 cells), 55,800 + 50 readings; BLAS {blas} "
-        "pinned to 1 thread per process; machine shared with other jobs"
+        f"pinned to 1 thread per process; {args.repeats} fresh runs per kernel, interleaved, "
+        f"medians; load average {os.getloadavg()[0]:.1f} (machine shared with other jobs)",
+        flush=True,
     )
-    for kernel in args.kernels.split(","):
-        cmd = [sys.executable, __file__, "--one", kernel] + (["--check"] if args.check else [])
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        lines = proc.stdout.splitlines()
-        for line in lines:
-            if not line.startswith("RESULT "):
-                print(line)
-        res = [json.loads(x[7:]) for x in lines if x.startswith("RESULT ")]
-        if proc.returncode or not res:
-            print(f"  {kernel}: failed: {proc.stderr.strip().splitlines()[-1:]}")
+    kernels = args.kernels.split(",")
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in kernels}
+    for rep in range(args.repeats):
+        for kernel in kernels:
+            r = _fresh(kernel, args.check and rep == 0)
+            if r is not None:
+                runs[kernel].append(r)
+    for kernel in kernels:
+        if not runs[kernel]:
             continue
-        r = res[0]
-        total = r["fuse_s"] + r["maps_s"]
-        verdict = "ok" if total <= 60 and r["rss_gb"] <= 4 else "MISSES the target"
+        rs = runs[kernel]
+        med = {
+            k: statistics.median(float(r[k]) for r in rs)
+            for k in ("fuse_s", "maps_s", "cpu_s", "rss_gb")
+        }
+        total = statistics.median(float(r["fuse_s"]) + float(r["maps_s"]) for r in rs)
+        verdict = "ok" if total <= 60 and med["rss_gb"] <= 4 else "MISSES the target"
         print(
-            f"  {kernel:12s} {r['solver']:18s} fuse {r['fuse_s']:6.1f} s + maps "
-            f"{r['maps_s']:6.1f} s = {total:6.1f} s, peak {r['rss_gb']:.2f} GB "
-            f"(<= 60 s, <= 4 GB: {verdict}); "
-            f"RMSE {r['rmse']:.3f} degC, mean std {r['mean_std']:.3f} degC; "
-            f"CPU {r['cpu_s']:.1f} s"
+            f"  {kernel:12s} {rs[0]['solver']:18s} fuse {med['fuse_s']:6.1f} s + maps "
+            f"{med['maps_s']:6.1f} s = {total:6.1f} s (median of {len(rs)}; "
+            f"{min(float(r['fuse_s']) + float(r['maps_s']) for r in rs):.1f}-"
+            f"{max(float(r['fuse_s']) + float(r['maps_s']) for r in rs):.1f}), peak "
+            f"{med['rss_gb']:.2f} GB (<= 60 s, <= 4 GB: {verdict}); RMSE {rs[0]['rmse']:.3f} "
+            f"degC, mean std {rs[0]['mean_std']:.3f} degC; CPU {med['cpu_s']:.1f} s"
         )
-        if "check_n" in r:
+        r = next((x for x in rs if "check_n" in x), None)
+        if r is not None:
             print(
-                f"  {'':12s} vs dense on 20 x 20 m ({r['check_n']} readings): "
+                f"  {'':12s} vs dense on 20 x 20 m ({r['check_n']:.0f} readings): "
                 f"max |mean diff| {r['check_mean']:.2e} degC, max |std diff| "
                 f"{r['check_std']:.2e} degC (std up to {r['check_std_max']:.2f})"
             )

@@ -174,3 +174,23 @@ def test_within_drops_a_reading_that_looks_far_outside() -> None:
     kept, keep = within(obs, AREA, cfg.area.margin)
     assert keep.tolist() == [True, False]
     assert len(kept) == 1
+
+
+def test_incremental_map_equals_a_fresh_one() -> None:
+    """Maps along a stream of readings (the scoring path): blocks whose nearest readings are
+    unchanged are kept from the previous map, and every map equals the one a fresh
+    posterior (no kept blocks, the readings in one batch) computes from the same readings."""
+    model, obs = _points("exponential", 360, 7)
+    post = LocalPosterior.prior(model, LOWER, UPPER, neighbours=32, mean_std=math.inf)
+    kept = 0
+    for k in range(200, 361, 40):
+        post = post.condition(obs[max(0, k - 40) : k] if k > 200 else obs[:k])
+        before = dict(post.cache.blocks)
+        got = post.predict(AREA)
+        kept += sum(1 for key, v in post.cache.blocks.items() if before.get(key) is v)
+        fresh = LocalPosterior.prior(model, LOWER, UPPER, neighbours=32, mean_std=math.inf)
+        want = fresh.condition(obs[:k]).predict(AREA)
+        # equal to rounding: the summary's sums run over other batches
+        assert np.max(np.abs(got.mean - want.mean)) < 1e-12
+        assert np.max(np.abs(got.std - want.std)) < 1e-12
+    assert kept > 0  # some blocks were reused, so the comparison covers the kept path

@@ -41,7 +41,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree, distance
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
@@ -64,6 +64,7 @@ Index = NDArray[np.int64]
 NEIGHBOURS = 256
 VECCHIA = 32
 TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.tables)
+_VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
 _BLOCK_POINTS = 4096  # most targets per solve (memory: targets x m doubles)
 LOCAL_FLOOR = 0.1
 """The local solver's noise floor relative to the tables' tolerance (times the sill): below
@@ -89,6 +90,30 @@ class _Set:
         return cls(fp, xy, np.full(xy.shape[0], POINT, dtype=np.int64))
 
 
+@dataclass
+class _MapCache:
+    """Grid blocks' terms of the posteriors of one lineage (each conditioned on more readings
+    than the last), shared between them: a block whose nearest readings are unchanged keeps
+    its terms, so a map along a flight recomputes only the blocks near the new readings.
+
+    Valid for a posterior whose ``parts`` extend ``parts`` (the same readings objects, so
+    the same indices name the same readings) on the same grid and block layout.
+    """
+
+    parts: tuple[tuple[Readings, Index], ...] = ()
+    layout: tuple[object, ...] = ()
+    blocks: dict[bytes, tuple[Index, Array]] = field(default_factory=dict)
+
+    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> None:
+        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop."""
+        prefix = len(parts) >= len(self.parts) and all(
+            a is b for a, b in zip(self.parts, parts, strict=False)
+        )
+        if not prefix or layout != self.layout:
+            self.blocks = {}
+        self.parts, self.layout = parts, layout
+
+
 @dataclass(frozen=True)
 class LocalPosterior(Posterior):
     """Nearest-neighbour posterior; see the module docstring.
@@ -104,6 +129,7 @@ class LocalPosterior(Posterior):
     mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     parts: tuple[tuple[Readings, Index], ...] = ()
+    cache: _MapCache = field(default_factory=lambda: _MapCache(), compare=False, repr=False)
 
     @classmethod
     def prior(
@@ -150,7 +176,7 @@ class LocalPosterior(Posterior):
         shapes = self.tables.classify(readings.footprint)
         parts = (*self.parts, (readings, shapes))
         post = replace(self, parts=parts)
-        if len(post._all[0]) <= self.neighbours:  # every block sees every reading: exact
+        if len(self) <= self.neighbours:  # exact summary so far (or none): start afresh
             return post._with_summary(0, Summary())
         return post._with_summary(len(self), self.summary)
 
@@ -179,15 +205,9 @@ class LocalPosterior(Posterior):
             c[np.diag_indices_from(c)] += r
             summary = summary.extend(c, u, np.ones(n), r, LOCAL_FIX)
             return replace(self, summary=summary)
-        tree = cKDTree(obs.centres)
-        k = min(n, 4 * VECCHIA + 1)
-        for s in range(start, n, 4096):
-            idx = np.arange(s, min(n, s + 4096))
-            _, nb = tree.query(obs.centres[idx], k=k)
-            nb = np.asarray(nb).reshape(len(idx), -1)
-            ok = nb < idx[:, None]  # only earlier readings, nearest first
-            first = np.argsort(~ok, axis=1, kind="stable")
-            nb = np.take_along_axis(np.where(ok, nb, n), first, axis=1)[:, :VECCHIA]
+        for s in range(start, n, _VECCHIA_CHUNK):
+            idx = np.arange(s, min(n, s + _VECCHIA_CHUNK))
+            nb = _earlier(obs.centres, idx, n)
             summary = _vecchia(self, obs, r, u, idx, nb, summary)
         return replace(self, summary=summary)
 
@@ -236,8 +256,11 @@ class LocalPosterior(Posterior):
         check_terms(out[0], out[1], out[2], self.model.sill, uu, float(z1 @ z1), LOCAL_FIX, slack)
         return out
 
-    def _terms(self, t: _Set, prior_var: Array) -> tuple[Array, Array, Array]:
-        """The three terms of Eqs. 4-5 at the functionals ``t``, block by block."""
+    def _terms(
+        self, t: _Set, prior_var: Array, grid: tuple[object, ...] | None = None
+    ) -> tuple[Array, Array, Array]:
+        """The three terms of Eqs. 4-5 at the functionals ``t``, block by block; ``grid``
+        names a grid whose blocks the lineage's :class:`_MapCache` may keep."""
         n = len(self)
         if n == 0:
             zero = np.zeros(len(t))
@@ -250,6 +273,11 @@ class LocalPosterior(Posterior):
         lo, hi = obs.centres.min(axis=0), obs.centres.max(axis=0)
         dens = n / max(float(np.prod(np.maximum(hi - lo, 1e-9))), 1e-18)
         side = 0.5 * math.sqrt(m / (math.pi * dens)) if m < n else math.inf
+        if m < n:  # a power of two (m): the layout stays put while the readings grow
+            side = 2.0 ** math.floor(math.log2(side))
+        cache = self.cache if grid is not None and m < n else None
+        if cache is not None:
+            cache.start(self.parts, (grid, side, u is None))
         if m == n:
             out[:] = self._solve(obs, r, u, np.arange(n), t, prior_var)
         else:
@@ -261,8 +289,15 @@ class LocalPosterior(Posterior):
             bounds = np.flatnonzero(np.diff(block[order])) + 1
             for members in np.split(order, bounds):
                 nb = _nearest(tree, obs.centres, t.centres[members], m)
+                key = keys[members[0]].tobytes()
+                kept = cache.blocks.get(key) if cache is not None else None
+                if kept is not None and np.array_equal(kept[0], nb):
+                    out[:, members] = kept[1]
+                    continue
                 sub = _Set(t.footprint[members], t.centres[members], t.shapes[members])
                 out[:, members] = self._solve(obs, r, u, nb, sub, prior_var[members])
+                if cache is not None:
+                    cache.blocks[key] = (nb, out[:, members])
         return out[0], out[1], out[2]
 
     def _prior_variance(self, t: _Set) -> Array:
@@ -307,7 +342,9 @@ class LocalPosterior(Posterior):
         return self._terms(_Set.points(xy), np.full(xy.shape[0], self.model.sill))
 
     def _grid_terms(self, area: Area) -> tuple[Array, Array, Array]:
-        terms = self._point_terms(area.cells)
+        grid = (area.shape, area.resolution, tuple(area.size))
+        sill = np.full(area.cells.shape[0], self.model.sill)
+        terms = self._terms(_Set.points(area.cells), sill, grid)
         ku, k1, var = (t.reshape(area.shape) for t in terms)
         return ku, k1, var
 
@@ -318,6 +355,26 @@ class LocalPosterior(Posterior):
             f"its {self.neighbours} nearest readings; std never below the exact one, "
             f"covariance tables within {self.tables.tol:g} of the sill (docs/solver.md)"
         )
+
+
+def _earlier(centres: Array, idx: Index, n: int) -> Index:
+    """``(len(idx), VECCHIA)`` the nearest readings before each of the consecutive readings
+    ``idx`` (nearest first; ``n`` marks none), whatever the batches the readings came in."""
+    s = int(idx[0])
+    d = distance.cdist(centres[idx], centres[idx])
+    d[np.triu_indices_from(d)] = np.inf  # within the chunk: only earlier readings
+    cand, dist = idx[None, :] + np.zeros((len(idx), 1), dtype=np.int64), d
+    if s:
+        k = min(s, VECCHIA)
+        dp, ip = cKDTree(centres[:s]).query(centres[idx], k=k)
+        dp, ip = np.asarray(dp).reshape(len(idx), k), np.asarray(ip).reshape(len(idx), k)
+        cand, dist = np.concatenate([ip, cand], axis=1), np.concatenate([dp, dist], axis=1)
+    order = np.lexsort((cand, dist), axis=1)[:, :VECCHIA]
+    nb, dn = np.take_along_axis(cand, order, axis=1), np.take_along_axis(dist, order, axis=1)
+    out = np.where(np.isfinite(dn), nb, n)
+    if out.shape[1] < VECCHIA:
+        out = np.pad(out, ((0, 0), (0, VECCHIA - out.shape[1])), constant_values=n)
+    return out.astype(np.int64)
 
 
 def _nearest(tree: cKDTree, centres: Array, targets: Array, m: int) -> Index:
