@@ -37,6 +37,9 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_study.py
 	$(BIN)/python benchmarks/bench_scoring.py
 	$(BIN)/python benchmarks/bench_scoring.py --bag
+	$(BIN)/python benchmarks/bench_spectral.py
+	$(BIN)/python benchmarks/bench_outdoor.py
+	$(BIN)/python benchmarks/bench_scoring_rough.py
 
 clean:
 	rm -rf $(VENV) $(OLDEST) out .pytest_cache .mypy_cache .ruff_cache
