@@ -38,6 +38,9 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_horizon.py
 	$(BIN)/python benchmarks/bench_scoring.py
 	$(BIN)/python benchmarks/bench_scoring.py --bag
+	$(BIN)/python benchmarks/bench_spectral.py
+	$(BIN)/python benchmarks/bench_outdoor.py
+	$(BIN)/python benchmarks/bench_scoring_rough.py
 
 # benchmarks/peers.py in its own venv (TensorFlow, GPflow, GPy, Pyomo): not part of `make test`.
 PEERS := .venv-peers

@@ -208,7 +208,7 @@ def test_cli_fit_writes_the_amplitude(tmp_path: Path, capsys: pytest.CaptureFixt
     model.write_text(out.read_text(encoding="utf-8") + '[sensor]\nkind = "point"\n')
     nc = tmp_path / "map.nc"
     assert main(["estimate", str(model), "--readings", str(csv), "--out", str(nc)]) == 0
-    assert "nonstationary amplitude on 2 x 2 control points" in capsys.readouterr().err
+    assert "nonstationary amplitude on 2 x 2 control points" in capsys.readouterr().out
     xr = pytest.importorskip("xarray")
     with xr.open_dataset(nc) as ds:
         std = ds["std"].values
