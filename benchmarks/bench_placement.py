@@ -41,6 +41,7 @@ import json
 import os
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,8 +114,11 @@ def exact_covariance(model: CovarianceModel, case: Case, readings: Readings) -> 
     return np.asarray(cov, dtype=np.float64)
 
 
-def plain_greedy(cov: Array, count: int) -> tuple[NDArray[np.intp], Array]:
-    """Greedy MI from the definition (see the module docstring): indices and gains (nats)."""
+def plain_greedy(
+    cov: Array, count: int, step: Callable[[int, float], None] | None = None
+) -> tuple[NDArray[np.intp], Array]:
+    """Greedy MI from the definition (see the module docstring): indices and gains (nats);
+    ``step(pick, gain)`` after each step."""
     n = cov.shape[0]
     chosen: list[int] = []
     gains: list[float] = []
@@ -138,6 +142,8 @@ def plain_greedy(cov: Array, count: int) -> tuple[NDArray[np.intp], Array]:
         k = int(np.flatnonzero(gain >= np.max(gain) - TIE)[0])
         chosen.append(int(u[k]))
         gains.append(float(gain[k]))
+        if step is not None:
+            step(chosen[-1], gains[-1])
     return np.array(chosen, dtype=np.intp), np.array(gains)
 
 
@@ -162,56 +168,102 @@ def load() -> str:
     return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def run_oracle(kernel: str, case: Case, repeats: int) -> dict[str, object]:
-    """The plain greedy on ``case``: median time, layout and gains."""
+class _Steps:
+    """Wall and CPU time of each step of one plain-greedy run; saved after each step."""
+
+    def __init__(self, res: dict[str, object], save: Path | None) -> None:
+        self.res, self.save = res, save
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self.picks: list[int] = []
+        self.clock = (time.perf_counter(), time.process_time())
+
+    def __call__(self, pick: int, gain: float) -> None:
+        now = (time.perf_counter(), time.process_time())
+        self.wall.append(now[0] - self.clock[0])
+        self.cpu.append(now[1] - self.clock[1])
+        self.clock = now
+        self.picks.append(pick)
+        if self.save is not None:
+            self.res.update(
+                steps=len(self.picks), indices=self.picks, wall_steps=self.wall, cpu_steps=self.cpu
+            )
+            self.res["measured"] = _stamp()
+            self.save.write_text(json.dumps(self.res) + "\n", encoding="utf-8")
+
+
+def _stamp() -> str:
+    return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()) + ", " + load()
+
+
+def run_oracle(
+    kernel: str, case: Case, repeats: int, save: Path | None = None
+) -> dict[str, object]:
+    """The plain greedy on ``case``: median wall and CPU time, layout and gains; with
+    ``save``, the steps done so far are written there after every step."""
     model = make_model(kernel, SILL, case.range)
     cov = exact_covariance(model, case, case.readings())
-    times = []
+    walls, cpus = [], []
+    res: dict[str, object] = {"kernel": kernel, "case": case.name, "count": case.count}
     for _ in range(repeats):
-        t = time.perf_counter()
-        idx, gains = plain_greedy(cov, case.count)
-        times.append(time.perf_counter() - t)
-    return {
-        "kernel": kernel,
-        "case": case.name,
-        "time": statistics.median(times),
-        "runs": repeats,
-        "indices": idx.tolist(),
-        "gains": gains.tolist(),
-        "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()) + ", " + load(),
-    }
+        steps = _Steps(res, save)
+        plain_greedy(cov, case.count, steps)
+        walls.append(sum(steps.wall))
+        cpus.append(sum(steps.cpu))
+        res.update(steps=len(steps.picks), indices=steps.picks)
+    res.update(wall=statistics.median(walls), cpu=statistics.median(cpus), runs=repeats)
+    res["measured"] = _stamp()
+    return res
+
+
+def oracle_times(oracle: dict[str, object]) -> tuple[float, float, str]:
+    """Wall and CPU time (s) of the plain greedy's ``count`` steps, and how they were had:
+    measured, or (a saved run stopped early) the measured steps' mean CPU and wall times
+    times ``count``, which overstates the remaining steps by at most ``1 - ((n - count) /
+    (n - steps))^3`` (their matrices shrink by one row a step; under 1.5% at 10,000 / 50)."""
+    count, steps = int(oracle["count"]), int(oracle["steps"])  # type: ignore[call-overload]
+    if "wall" in oracle:
+        return float(oracle["wall"]), float(oracle["cpu"]), f"{oracle['runs']} run(s)"  # type: ignore[arg-type]
+    wall = statistics.fmean(oracle["wall_steps"]) * count  # type: ignore[arg-type]
+    cpu = statistics.fmean(oracle["cpu_steps"]) * count  # type: ignore[arg-type]
+    return wall, cpu, f"{steps} of {count} steps run, times x {count / steps:.3g}"
 
 
 def row(kernel: str, case: Case, repeats: int, oracle: dict[str, object] | None) -> None:
     """Time fieldsense (median of ``repeats``), compare with the plain greedy, print a line."""
     model = make_model(kernel, SILL, case.range)
     readings = case.readings()
-    poses = Poses.nadir(
-        lattice_points(Area((case.size, case.size), 1.0), case.size / case.n), case.height
-    )
+    poses = Poses.nadir(readings.footprint.centres(), case.height)
     prior = DensePosterior(model)
-    times = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         result = place(prior, poses, readings, case.count)
-        times.append(time.perf_counter() - t)
-    t_fs = statistics.median(times)
-    cov = exact_covariance(model, case, readings)
-    logdet_all = _logdet(cov.copy())
-    mi_fs = exact_mi(cov, result.indices, logdet_all)
-    line = f"{case.name:>9} {kernel:>11}  fieldsense {t_fs:7.2f} s  MI {mi_fs:10.4f}"
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
+    line = (
+        f"{case.name:>9} {kernel:>11}  fieldsense {wall:6.2f} s wall {cpu:6.2f} s CPU, "
+        f"MI {result.mutual_information:9.4f} (sum of gains)"
+    )
     if oracle is not None:
+        cov = exact_covariance(model, case, readings)
+        logdet_all = _logdet(cov.copy())
+        mi_fs = exact_mi(cov, result.indices, logdet_all)
         idx = np.array(oracle["indices"], dtype=np.intp)
+        k = idx.size
         mi_pl = exact_mi(cov, idx, logdet_all)
-        t_pl = float(oracle["time"])  # type: ignore[arg-type]
-        same = np.array_equal(idx, result.indices)
-        first = next((k for k in range(case.count) if idx[k] != result.indices[k]), None)
+        w_pl, c_pl, how = oracle_times(oracle)
+        first = next((j for j in range(k) if idx[j] != result.indices[j]), None)
+        same = "identical" if first is None else f"differ from pick {first + 1}"
         line += (
-            f" | plain {t_pl:8.2f} s ({oracle['runs']} run(s))  MI {mi_pl:10.4f} | "
-            f"ratio {t_pl / t_fs:6.1f}x  MI rel. diff {abs(mi_fs - mi_pl) / abs(mi_pl):.1e}  "
-            f"layouts {'identical' if same else f'differ from pick {first}'}"
+            f"\n{'':21}exact MI {mi_fs:9.4f} | plain greedy {w_pl:8.1f} s wall {c_pl:8.1f} s "
+            f"CPU ({how}), exact MI of its {k} picks {mi_pl:9.4f} | ratio {w_pl / wall:5.1f}x "
+            f"wall {c_pl / cpu:5.1f}x CPU | layouts ({k} picks) {same}"
         )
-    print(line + f"  [{result.method}]", flush=True)
+        if k == case.count:
+            line += f", MI rel. diff {abs(mi_fs - mi_pl) / abs(mi_pl):.1e}"
+    print(line + f"\n{'':21}[{result.method}]", flush=True)
 
 
 def main() -> None:
@@ -231,12 +283,10 @@ def main() -> None:
         libs = ", ".join(f"{i['internal_api']} {i['num_threads']}" for i in threadpool_info())
         print(f"BLAS threads: {libs}; {load()}", flush=True)
         if args.oracle_only:
-            res = run_oracle(args.oracle_only, LARGE, 1)
-            if args.json is None:
-                print(json.dumps(res))
-            else:
+            res = run_oracle(args.oracle_only, LARGE, 1, args.json)
+            if args.json is not None:
                 args.json.write_text(json.dumps(res) + "\n", encoding="utf-8")
-            print(f"plain greedy, {LARGE.name}, {args.oracle_only}: {res['time']:.1f} s")
+            print(f"plain greedy, {LARGE.name}, {args.oracle_only}: {res['wall']:.1f} s wall")
             return
         saved = {}
         for path in args.oracle_json:

@@ -226,6 +226,11 @@ def test_place_writes_nodes_and_reports_the_mi(
     assert match, stdout
     assert abs(float(match.group(1)) - gains.sum()) <= 5e-4
     assert str(out) in stdout
+    # What the placement computed is said before the work: the candidates, the covariance.
+    first = stdout.splitlines()[0]
+    n = len(static_candidates(TINY))
+    assert first.startswith(f"fieldsense place: placement over {n} candidates: "), first
+    assert "kernel's covariance, exact" in first  # config candidates form a lattice
 
 
 def test_place_count_defaults_to_the_config(

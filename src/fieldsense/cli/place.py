@@ -1,4 +1,4 @@
-"""``fieldsense place``: static nodes by lazy greedy mutual information."""
+"""``fieldsense place``: static nodes by greedy mutual information."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 from fieldsense.cli.common import add_quiet_option, command, load_config, progress_bar
 from fieldsense.errors import InputError
 
-HELP = "place static nodes by lazy greedy mutual information"
+HELP = "place static nodes by greedy mutual information"
 
 
 def add_parser(sub: Any) -> None:
@@ -23,20 +23,26 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Place the nodes and write their CSV."""
+    from fieldsense.gp.prior import prior_from_config
     from fieldsense.io.tables import write_nodes
-    from fieldsense.planning.mission import place_static, static_candidates
+    from fieldsense.planning.mission import place_static, static_candidates, static_readings
+    from fieldsense.planning.placement import describe
 
     cfg = load_config(args)
     count = cfg.static.count if args.count is None else args.count
-    n = len(static_candidates(cfg))
+    poses = static_candidates(cfg)
+    n = len(poses)
     if not 0 <= count <= n:
         raise InputError(f"--count: must be between 0 and the {n} candidate poses, got {count}")
+    prior = prior_from_config(cfg)
+    print(f"fieldsense place: {describe(prior, static_readings(cfg, poses))}", flush=True)
     with progress_bar(args, "place: nodes") as progress:
-        placement = place_static(cfg, count, progress=progress)
+        placement = place_static(cfg, count, prior=prior, progress=progress)
     ids = [f"s{i + 1}" for i in range(count)]
     write_nodes(args.out, ids, placement.poses, placement.gains)
     print(
-        f"placed {count} static nodes among {n} candidates; mutual information reached "
+        f"placed {count} static nodes among {n} candidates by greedy MI "
+        f"({placement.evaluations:,} evaluations); mutual information reached "
         f"I(A; V\\A) = {placement.mutual_information:.3f} nats; wrote {args.out}"
     )
     return 0
