@@ -17,8 +17,9 @@ updates every conditional variance from these by rank-one steps). Two exact form
   ``(e_i +- e_{m-1-i}) / sqrt 2`` along each axis (``e_mid`` alone for an odd length) it is
   block diagonal with four blocks of about ``n / 4``. A block entry is a sum of four table
   values (``t(|k - k'|) +- t(m - 1 - k - k')`` per axis, the Toeplitz-plus-Hankel form of
-  a symmetric Toeplitz matrix in that basis). Factorising the blocks costs ``n^3 / 96``
-  instead of ``2/3 n^3``: 64 times fewer flops, 16 times less memory, no approximation.
+  a symmetric Toeplitz matrix in that basis). Factorising the blocks costs ``n^3 / 24``
+  flops instead of ``2/3 n^3`` and ``n^2 / 4`` numbers of memory instead of ``n^2``, with
+  no approximation: 16 and 4 times less.
 """
 
 from __future__ import annotations

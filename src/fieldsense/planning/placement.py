@@ -18,7 +18,7 @@ variances kept exactly for all candidates by rank-one updates:
   column of ``S^-1`` and ``O(n k)`` work.
 
 The columns and diagonals of ``S`` and ``S^-1`` come from
-:mod:`fieldsense.planning.candidates`: exact and ``n^3 / 96`` flops for candidates on a
+:mod:`fieldsense.planning.candidates`: exact and ``n^3 / 24`` flops for candidates on a
 lattice (``method="lattice"``), or from the prior's covariance matrix of the candidates
 (``method="matrix"``: the dense solver's is exact, the spectral solver's has its rank). In
 exact arithmetic both variances are at least the reading's noise variance; a value below
