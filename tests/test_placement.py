@@ -216,7 +216,7 @@ def test_progress_reports_each_node() -> None:
     prior, poses, readings = _problem()
     calls: list[tuple[int, int]] = []
     place(prior, poses, readings, 4, progress=lambda d, t: calls.append((d, t)))
-    assert calls == [(k, 4) for k in range(5)]  # (0, 4) once the covariance is ready
+    assert calls == [(k, 4) for k in range(1, 5)]
 
 
 def test_bad_count_and_inapplicable_lattice_are_refused() -> None:

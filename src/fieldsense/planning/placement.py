@@ -143,8 +143,7 @@ def place(
     method: Method = "auto",
 ) -> Placement:
     """Choose ``count`` of the candidate ``poses`` (whose readings are ``candidates``);
-    ``progress(nodes placed, count)`` after each node (and ``(0, count)`` once the
-    covariance is ready).
+    ``progress(nodes placed, count)`` after each node.
 
     ``method``: ``"lattice"`` computes the candidates' covariance exactly from the kernel in
     the mirror-symmetric blocks of :class:`~fieldsense.planning.candidates.LatticeCovariance`
@@ -163,8 +162,6 @@ def place(
     mi = criterion == "mi"
     what = describe(prior, candidates, method)
     cov = _structure(prior, candidates, method, mi)
-    if progress is not None:
-        progress(0, count)
     n = cov.n
     var_a = cov.diagonal()
     prec = cov.precision_diagonal() if mi else np.ones(n)
