@@ -33,9 +33,12 @@ def _problem(method: str = "dense") -> tuple[Posterior, Poses, Readings]:
     return prior, poses, readings
 
 
-def _lattice(nx: int, ny: int, sensor: InfraredSensor | PointSensor = SENSOR) -> Readings:
-    """Nadir readings at 1.8 m on an ``nx x ny`` lattice 0.3 m apart, row by row from y = 0."""
-    xx, yy = np.meshgrid(0.3 * np.arange(nx), 0.3 * np.arange(ny))
+def _lattice(
+    nx: int, ny: int, sensor: InfraredSensor | PointSensor = SENSOR, dy: float = 0.3
+) -> Readings:
+    """Nadir readings at 1.8 m on an ``nx x ny`` lattice 0.3 m (``dy`` in y) apart, row by
+    row from y = 0."""
+    xx, yy = np.meshgrid(0.3 * np.arange(nx), dy * np.arange(ny))
     return observe(sensor, Poses.nadir(np.column_stack([xx.ravel(), yy.ravel()]), 1.8))
 
 
@@ -82,17 +85,19 @@ def plain_greedy(
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
-@pytest.mark.parametrize(("nx", "ny"), [(5, 4), (6, 7), (1, 5)])
+@pytest.mark.parametrize(("nx", "ny", "dy"), [(5, 4, 0.3), (6, 7, 0.3), (6, 5, 0.25), (1, 5, 0.3)])
 def test_lattice_covariance_equals_the_dense_matrix_and_its_inverse(
-    kernel: str, nx: int, ny: int
+    kernel: str, nx: int, ny: int, dy: float
 ) -> None:
     """Oracle: Eq. 7 from the kernel at every pair of quadrature nodes, numpy's inverse and
     log-determinant; the mirror-symmetric blocks are exact, so agreement is to rounding
-    (1e-10 relative)."""
+    (1e-10 relative). Equal steps use the x-y exchange symmetry of the table, unequal ones
+    and single rows do not."""
     model = make_model(kernel, 36.0, 0.6)
-    readings = _lattice(nx, ny)
+    readings = _lattice(nx, ny, dy=dy)
     grid, why = find_grid(readings.footprint, readings.noise_var)
     assert grid is not None, why
+    assert grid.swap == (nx > 1 and dy == 0.3)
     lat = LatticeCovariance(model, readings.footprint, readings.noise_var, grid)
     s = _cov(model, readings)
     p = np.linalg.inv(s)

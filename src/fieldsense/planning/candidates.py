@@ -110,12 +110,14 @@ class MatrixCovariance:
 @dataclass(frozen=True)
 class Grid:
     """Lattice indices of translated footprints: candidate ``l`` sits at ``(i[l], j[l])``
-    of an ``nx x ny`` lattice (x index, y index)."""
+    of an ``nx x ny`` lattice (x index, y index); ``swap``: the steps are equal and the
+    footprint is its own image under exchanging x and y, so ``T(di, dj) = T(dj, di)``."""
 
     nx: int
     ny: int
     i: NDArray[np.intp]
     j: NDArray[np.intp]
+    swap: bool = False
 
 
 def find_grid(fp: Footprint, noise: Array) -> tuple[Grid | None, str]:
@@ -140,42 +142,46 @@ def find_grid(fp: Footprint, noise: Array) -> tuple[Grid | None, str]:
         if idx is None:
             return None, "the candidates are not on a regular lattice"
         axes.append(idx)
-    (i, nx), (j, ny) = axes
+    (i, nx, sx), (j, ny, sy) = axes
     if n != nx * ny or np.unique(j * nx + i).size != n:
         return None, "the candidates do not fill a full lattice"
-    if not (_mirrored(pts[0], w[0], 0, tol) and _mirrored(pts[0], w[0], 1, tol)):
+    if not all(_symmetric(pts[0], w[0], flip, tol) for flip in ("x", "y")):
         return None, "the footprint is not mirror-symmetric in x and y"
-    return Grid(nx, ny, i, j), f"exact, a {nx} x {ny} lattice in four mirror-symmetric blocks"
+    swap = nx > 1 and ny > 1 and abs(sx - sy) <= tol and _symmetric(pts[0], w[0], "xy", tol)
+    why = f"exact, a {nx} x {ny} lattice in four mirror-symmetric blocks"
+    return Grid(nx, ny, i, j, swap), why
 
 
-def _axis_index(v: Array, tol: float) -> tuple[NDArray[np.intp], int] | None:
-    """Indices ``k`` with ``v = v_min + k step`` (to ``tol``) and their count, or ``None``."""
+def _axis_index(v: Array, tol: float) -> tuple[NDArray[np.intp], int, float] | None:
+    """Indices ``k`` with ``v = v_min + k step`` (to ``tol``), their count and the step
+    (m; 0 for one level), or ``None``."""
     s = np.sort(v)
     levels = s[np.concatenate([[True], np.diff(s) > tol])]
     m = levels.size
     if m == 1:
-        return np.zeros(v.size, dtype=np.intp), 1
+        return np.zeros(v.size, dtype=np.intp), 1, 0.0
     step = (levels[-1] - levels[0]) / (m - 1)
     if not np.all(np.abs(levels - (levels[0] + step * np.arange(m))) <= tol):
         return None
     k = np.rint((v - levels[0]) / step).astype(np.intp)
     if not np.all(np.abs(v - (levels[0] + step * k)) <= tol):
         return None
-    return k, m
+    return k, m, float(step)
 
 
-def _mirrored(points: Array, weights: Array, axis: int, tol: float) -> bool:
-    """Whether the footprint (nodes ``(q, 2)``, weights ``(q,)``) is its own mirror image
-    across a line of constant coordinate ``axis`` through its centre."""
+def _symmetric(points: Array, weights: Array, flip: str, tol: float) -> bool:
+    """Whether the footprint (nodes ``(q, 2)``, weights ``(q,)``) is its own image under
+    ``flip`` about its centre: ``"x"`` mirrors x, ``"y"`` mirrors y, ``"xy"`` exchanges
+    them."""
     keep = weights > 0
     p, w = points[keep], weights[keep]
     c = w @ p
-    flipped = p.copy()
-    flipped[:, axis] = 2 * c[axis] - p[:, axis]
-    d = distance.cdist(flipped, p)
-    near = np.argmin(d, axis=1)
+    d = p - c
+    image = c + {"x": d * [-1.0, 1.0], "y": d * [1.0, -1.0], "xy": d[:, ::-1]}[flip]
+    dist = distance.cdist(image, p)
+    near = np.argmin(dist, axis=1)
     return bool(
-        np.all(d[np.arange(len(p)), near] <= tol)
+        np.all(dist[np.arange(len(p)), near] <= tol)
         and np.unique(near).size == len(p)
         and np.all(np.abs(w[near] - w) <= 1e-12)
     )
@@ -233,17 +239,19 @@ class LatticeCovariance:
         self.grid = grid
         self.noise = np.asarray(noise, dtype=np.float64)
         self.r = float(noise[0])
-        corner = int(np.flatnonzero((grid.i == 0) & (grid.j == 0))[0])
-        row = np.concatenate(
-            [
-                footprint_covariance(
-                    model, footprint[np.array([corner])], footprint[s : s + _ROWS]
-                )[0]
-                for s in range(0, len(footprint), _ROWS)
-            ]
-        )
+        corner = footprint[np.flatnonzero((grid.i == 0) & (grid.j == 0))[:1]]
+        # T[dj, di] = Cov(corner, candidate at (di, dj)); with the x-y exchange symmetry,
+        # those with di < dj < nx are T[di, dj] (half the kernel evaluations)
+        direct = ~grid.swap | (grid.i >= grid.j) | (grid.j >= grid.nx)
+        rows = np.flatnonzero(direct)
         self.table = np.empty((grid.ny, grid.nx))
-        self.table[grid.j, grid.i] = row  # T[dj, di]
+        for s in range(0, rows.size, _ROWS):
+            part = rows[s : s + _ROWS]
+            cov = footprint_covariance(model, corner, footprint[part])[0]
+            self.table[grid.j[part], grid.i[part]] = cov
+        if grid.swap:
+            low = np.flatnonzero(~direct)
+            self.table[grid.j[low], grid.i[low]] = self.table[grid.i[low], grid.j[low]]
         self._blocks: list[_Block] | None = None
 
     @property
