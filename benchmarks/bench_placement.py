@@ -288,13 +288,9 @@ def main() -> None:
                 args.json.write_text(json.dumps(res) + "\n", encoding="utf-8")
             print(f"plain greedy, {LARGE.name}, {args.oracle_only}: {res['wall']:.1f} s wall")
             return
-        saved = {}
+        saved = {}  # kernel -> saved result, read when its row is printed (a run may go on)
         for path in args.oracle_json:
-            res = json.loads(path.read_text(encoding="utf-8"))
-            saved[res["kernel"]] = res
-            print(
-                f"plain greedy {res['case']} {res['kernel']}: read from {path} ({res['measured']})"
-            )
+            saved[json.loads(path.read_text(encoding="utf-8"))["kernel"]] = path
         kernels = args.kernels.split(",")
         for size in args.sizes.split(","):
             case = SMALL if size == "small" else LARGE
@@ -303,7 +299,11 @@ def main() -> None:
                 if case is SMALL:
                     oracle = run_oracle(kernel, case, max(1, args.repeats))
                 elif kernel in saved:
-                    oracle = saved[kernel]
+                    oracle = json.loads(saved[kernel].read_text(encoding="utf-8"))
+                    print(
+                        f"plain greedy {case.name} {kernel}: read from {saved[kernel]} "
+                        f"({oracle['measured']})"
+                    )
                 elif kernel in args.oracle_kernels.split(","):
                     oracle = run_oracle(kernel, case, 1)
                 else:
