@@ -242,7 +242,7 @@ class LatticeCovariance:
         corner = footprint[np.flatnonzero((grid.i == 0) & (grid.j == 0))[:1]]
         # T[dj, di] = Cov(corner, candidate at (di, dj)); with the x-y exchange symmetry,
         # those with di < dj < nx are T[di, dj] (half the kernel evaluations)
-        direct = ~grid.swap | (grid.i >= grid.j) | (grid.j >= grid.nx)
+        direct = (grid.i >= grid.j) | (grid.j >= grid.nx) | (not grid.swap)
         rows = np.flatnonzero(direct)
         self.table = np.empty((grid.ny, grid.nx))
         for s in range(0, rows.size, _ROWS):
