@@ -31,7 +31,10 @@ Gaussian kernel only (``--oracle-kernels``), once, and its time does not depend 
 kernel (the same factorisations). ``--oracle-only KERNEL --json FILE`` runs just that and
 saves it; ``--oracle-json FILE`` reads such a result instead of re-running it (the file
 says when and under what load it was measured). BLAS threads are pinned (``--threads``,
-default 1) with threadpoolctl and printed, with the load average.
+default 1) with threadpoolctl and printed, with the load average; on a shared machine read
+the CPU times. ``--spectral`` prints the spectral variant instead (``place(...,
+method="matrix")`` on a spectral prior, Gaussian kernel): its time and the exact MI of its
+layout against the exact layout's.
 """
 
 from __future__ import annotations
@@ -266,6 +269,36 @@ def row(kernel: str, case: Case, repeats: int, oracle: dict[str, object] | None)
     print(line + f"\n{'':21}[{result.method}]", flush=True)
 
 
+def spectral_row(case: Case, repeats: int) -> None:
+    """The spectral variant (``method="matrix"`` on the spectral prior, Gaussian kernel):
+    its time, and the exact MI of its layout against the exact layout's."""
+    from fieldsense.gp.prior import make_prior
+
+    model = make_model("gaussian", SILL, case.range)
+    readings = case.readings()
+    poses = Poses.nadir(readings.footprint.centres(), case.height)
+    pad = InfraredSensor().footprint_radius(case.height) + 1e-6
+    prior = make_prior(model, [-pad, -pad], [case.size + pad] * 2, method="spectral")
+    cpus = []
+    for _ in range(repeats):
+        c = time.process_time()
+        spec = place(prior, poses, readings, case.count, method="matrix")
+        cpus.append(time.process_time() - c)
+    exact = place(DensePosterior(model), poses, readings, case.count)
+    cov = exact_covariance(model, case, readings)
+    logdet_all = _logdet(cov.copy())
+    mi_s, mi_e = (exact_mi(cov, r.indices, logdet_all) for r in (spec, exact))
+    first = next((j for j in range(case.count) if spec.indices[j] != exact.indices[j]), None)
+    print(
+        f"{case.name:>9}    gaussian  spectral variant {statistics.median(cpus):6.2f} s CPU, "
+        f"exact MI of its layout {mi_s:9.4f} vs the exact layout's {mi_e:9.4f} "
+        f"(rel. diff {(mi_s - mi_e) / mi_e:+.1e}); layouts "
+        f"{'identical' if first is None else f'differ from pick {first + 1}'}\n"
+        f"{'':21}[{spec.method}]",
+        flush=True,
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="runs per figure (median)")
@@ -275,6 +308,7 @@ def main() -> None:
     parser.add_argument("--oracle-only", metavar="KERNEL", help="only the 100 x 100 plain greedy")
     parser.add_argument("--json", type=Path, help="where --oracle-only saves its result")
     parser.add_argument("--oracle-json", type=Path, nargs="*", default=[], help="saved results")
+    parser.add_argument("--spectral", action="store_true", help="only the spectral variant")
     parser.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     args = parser.parse_args()
     from threadpoolctl import threadpool_info, threadpool_limits
@@ -287,6 +321,10 @@ def main() -> None:
             if args.json is not None:
                 args.json.write_text(json.dumps(res) + "\n", encoding="utf-8")
             print(f"plain greedy, {LARGE.name}, {args.oracle_only}: {res['wall']:.1f} s wall")
+            return
+        if args.spectral:
+            for size in args.sizes.split(","):
+                spectral_row(SMALL if size == "small" else LARGE, args.repeats)
             return
         saved = {}  # kernel -> saved result, read when its row is printed (a run may go on)
         for path in args.oracle_json:

@@ -19,7 +19,9 @@ updates every conditional variance from these by rank-one steps). Two exact form
   values (``t(|k - k'|) +- t(m - 1 - k - k')`` per axis, the Toeplitz-plus-Hankel form of
   a symmetric Toeplitz matrix in that basis). Factorising the blocks costs ``n^3 / 24``
   flops instead of ``2/3 n^3`` and ``n^2 / 4`` numbers of memory instead of ``n^2``, with
-  no approximation: 16 and 4 times less.
+  no approximation: 16 and 4 times less. The table ``T`` costs ``n q^2`` kernel
+  evaluations (``q`` quadrature nodes a footprint), half of that when the steps are equal
+  and the footprint is its own image under exchanging x and y (``T(di, dj) = T(dj, di)``).
 """
 
 from __future__ import annotations
