@@ -40,7 +40,7 @@ from fieldsense.gp.dense import footprint_covariance
 from fieldsense.gp.numerics import FIX, NumericalError, check_pivots
 from fieldsense.sensing.sensors import Footprint
 
-_ROWS = 256  # footprints per kernel block when tabulating T (256 x 72 x 72 x 8 B = 10 MB)
+_ROWS = 16  # footprints per kernel block of T: 16 x 72 x 72 x 8 B = 0.7 MB, stays in cache
 
 
 def _factor(s: Array, r: Array, what: str) -> tuple[float, Array]:
