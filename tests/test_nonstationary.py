@@ -215,3 +215,43 @@ def test_cli_fit_writes_the_amplitude(tmp_path: Path, capsys: pytest.CaptureFixt
     assert np.median(std[: std.shape[0] // 4, : std.shape[1] // 4]) < np.median(
         std[-std.shape[0] // 4 :, -std.shape[1] // 4 :]
     )  # the low-amplitude corner (0.3 degC) is surer than the high one (4 degC)
+
+
+def test_placement_follows_the_amplitude() -> None:
+    """The lattice shortcut computes the stationary kernel; a nonstationary prior must take
+    its own covariance matrix, whose layout then equals a plain greedy on that matrix."""
+    from fieldsense.geometry.poses import Poses
+    from fieldsense.planning.placement import candidate_covariance, describe, place
+    from fieldsense.sensing.readings import observe
+    from fieldsense.sensing.sensors import PointSensor
+
+    # not symmetric under x <-> y, so that no two candidates tie exactly
+    amp = Amplitude((0.0, 0.0), (4.0, 4.0), np.log([[0.5, 1.5], [0.5, 6.0]]))
+    prior = ModulatedPosterior.prior("gaussian", 0.6, amp)
+    g = np.linspace(0.2, 3.8, 10)
+    xy = np.array([(x, y) for y in g for x in g])
+    poses = Poses.nadir(xy, 1.0)
+    cand = observe(PointSensor(noise_std=0.5), poses)
+    assert "nonstationary" in describe(prior, cand)
+    got = place(prior, poses, cand, 4)
+    # oracle: the plain greedy of Krause et al. (Eq. 6) on the prior's own matrix
+    s = candidate_covariance(prior, cand)
+    chosen: list[int] = []
+    for _ in range(4):
+        gains = []
+        for y in range(len(xy)):
+            if y in chosen:
+                gains.append(-np.inf)
+                continue
+            rest = [j for j in range(len(xy)) if j != y and j not in chosen]
+
+            def cond(idx: list[int], y: int = y) -> float:
+                if not idx:
+                    return float(s[y, y])
+                k = s[np.ix_(idx, idx)]
+                return float(s[y, y] - s[y, idx] @ np.linalg.solve(k, s[idx, y]))
+
+            gains.append(0.5 * np.log(cond(chosen) / cond(rest)))
+        chosen.append(int(np.argmax(gains)))
+    assert list(got.indices) == chosen
+    assert np.all(xy[chosen].mean(axis=0) > 2.0)  # drawn to the high-amplitude corner

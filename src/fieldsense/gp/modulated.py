@@ -147,6 +147,10 @@ class ModulatedPosterior(Posterior):
         inner = DensePosterior(model, mean, mean_std)
         return cls(model, mean, mean_std, inner.summary, amplitude, inner)
 
+    @property
+    def stationary(self) -> bool:
+        return False
+
     def condition(self, readings: Readings) -> ModulatedPosterior:
         moved = Readings(
             modulate(readings.footprint, self.amplitude), readings.noise_var, readings.values

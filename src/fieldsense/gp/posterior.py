@@ -153,6 +153,12 @@ class Posterior(ABC):
             )
 
     @property
+    def stationary(self) -> bool:
+        """Whether the prior covariance is ``model``'s stationary kernel (so it may be
+        computed from the kernel alone, e.g. on a lattice)."""
+        return True
+
+    @property
     def estimate_mean(self) -> bool:
         """Whether the constant mean is estimated (``mean_std > 0``)."""
         return self.mean_std > 0
