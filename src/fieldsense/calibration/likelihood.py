@@ -228,31 +228,64 @@ class DenseLikelihood:
         slope = self._contract(correlation_slope(self.name, r))
         d = self.data
         cov = sill * corr + np.diag(white * d.gamma)
-        chol = linalg.cho_factor(cov, lower=True)
-        ones = np.ones(len(d.values))
-        c1 = linalg.cho_solve(chol, ones)
-        oo = float(ones @ c1)
-        if self.known_mean is None:
-            mean, mean_se = float(c1 @ d.values) / oo, 1.0 / math.sqrt(oo)
-        else:
-            mean, mean_se = self.known_mean, 0.0
-        u = d.values - mean
-        alpha = linalg.cho_solve(chol, u)
-        inv = linalg.cho_solve(chol, np.eye(len(u)))
-        extra = d.n - len(u)  # the within-group readings: white variance only
-        quad = float(u @ alpha) + d.within / white
-        logdet = 2.0 * float(np.sum(np.log(np.diag(chol[0])))) + _within_logdet(d, white)
-        grads = []
-        for dc in (sill * corr, sill * slope):
-            grads.append(0.5 * float(alpha @ dc @ alpha) - 0.5 * float(np.sum(inv * dc)))
-        dw = white * d.gamma
-        grads.append(
-            0.5 * float(np.sum(alpha * alpha * dw))
-            - 0.5 * float(np.sum(np.diag(inv) * dw))
-            + 0.5 * d.within / white
-            - 0.5 * extra
-        )
-        return _finish(d.n, quad, logdet, np.array(grads), mean, mean_se)
+        g = gaussian_terms(cov, d, white, self.known_mean)
+        grads = [g.grad(dc) for dc in (sill * corr, sill * slope)] + [g.grad_white]
+        return _finish(d.n, g.quad, g.logdet, np.array(grads), g.mean, g.mean_se)
+
+
+@dataclass(frozen=True)
+class GaussianTerms:
+    """The pieces of ``l`` and its gradient shared by the dense likelihoods (R & W Eq. 5.9).
+
+    Attributes
+    ----------
+    mean, mean_se
+        The mean used (degC; GLS when not known) and its standard error.
+    alpha, inv
+        ``C^-1 u`` and ``C^-1`` of the group means.
+    quad, logdet
+        ``u' C^-1 u`` and ``log |C|`` with the within-group readings included.
+    grad_white
+        ``dl / dlog white``.
+    """
+
+    mean: float
+    mean_se: float
+    alpha: Array
+    inv: Array
+    quad: float
+    logdet: float
+    grad_white: float
+
+    def grad(self, dc: Array) -> float:
+        """``dl/dx = 1/2 alpha' dC alpha - 1/2 tr(C^-1 dC)`` for ``dC = dC/dx``."""
+        return 0.5 * float(self.alpha @ dc @ self.alpha) - 0.5 * float(np.sum(self.inv * dc))
+
+
+def gaussian_terms(cov: Array, d: Grouped, white: float, known_mean: float | None) -> GaussianTerms:
+    """Factorise ``cov`` (the group means' covariance, ``white gamma`` on its diagonal) once
+    and derive what both dense likelihoods need; the mean is profiled when not known."""
+    chol = linalg.cho_factor(cov, lower=True)
+    ones = np.ones(len(d.values))
+    c1 = linalg.cho_solve(chol, ones)
+    oo = float(ones @ c1)
+    if known_mean is None:
+        mean, mean_se = float(c1 @ d.values) / oo, 1.0 / math.sqrt(oo)
+    else:
+        mean, mean_se = known_mean, 0.0
+    u = d.values - mean
+    alpha = linalg.cho_solve(chol, u)
+    inv = linalg.cho_solve(chol, np.eye(len(u)))
+    quad = float(u @ alpha) + d.within / white
+    logdet = 2.0 * float(np.sum(np.log(np.diag(chol[0])))) + _within_logdet(d, white)
+    dw = white * d.gamma
+    grad_white = (
+        0.5 * float(np.sum(alpha * alpha * dw))
+        - 0.5 * float(np.sum(np.diag(inv) * dw))
+        + 0.5 * d.within / white
+        - 0.5 * (d.n - len(u))  # the within-group readings: white variance only
+    )
+    return GaussianTerms(mean, mean_se, alpha, inv, quad, logdet, grad_white)
 
 
 def _within_logdet(d: Grouped, white: float) -> float:

@@ -36,8 +36,8 @@ from fieldsense.calibration.likelihood import (
     Evaluation,
     Grouped,
     _finish,
-    _within_logdet,
     correlation_slope,
+    gaussian_terms,
 )
 from fieldsense.gp.covariance import make_model
 from fieldsense.gp.modulated import Amplitude
@@ -107,32 +107,13 @@ class ModulatedLikelihood:
         cov = np.einsum("iq,iqj->ij", a, p, optimize=True)
         slope = np.einsum("iq,iqjr,jr->ij", a, correlation_slope(self.name, r), a, optimize=True)
         cov[np.diag_indices_from(cov)] += white * d.gamma
-        chol = linalg.cho_factor(cov, lower=True)
-        ones = np.ones(len(d.values))
-        c1 = linalg.cho_solve(chol, ones)
-        oo = float(ones @ c1)
-        if self.known_mean is None:
-            mean, mean_se = float(c1 @ d.values) / oo, 1.0 / math.sqrt(oo)
-        else:
-            mean, mean_se = self.known_mean, 0.0
-        u = d.values - mean
-        alpha = linalg.cho_solve(chol, u)
-        inv = linalg.cho_solve(chol, np.eye(len(u)))
-        quad = float(u @ alpha) + d.within / white
-        logdet = 2.0 * float(np.sum(np.log(np.diag(chol[0])))) + _within_logdet(d, white)
-        g_range = 0.5 * float(alpha @ slope @ alpha) - 0.5 * float(np.sum(inv * slope))
-        dw = white * d.gamma
-        g_white = (
-            0.5 * float(np.sum(alpha * alpha * dw))
-            - 0.5 * float(np.sum(np.diag(inv) * dw))
-            + 0.5 * d.within / white
-            - 0.5 * (d.n - len(u))
-        )
+        g = gaussian_terms(cov, d, white, self.known_mean)
+        alpha = g.alpha
         t1 = a * alpha[:, None] * np.einsum("iqj,j->iq", p, alpha)
-        t2 = a * np.einsum("iqj,ji->iq", p, inv)
+        t2 = a * np.einsum("iqj,ji->iq", p, g.inv)
         g_h = np.einsum("iqk,iq->k", self._basis, t1 - t2)
-        grad = np.concatenate([[g_range, g_white], g_h])
-        return _finish(d.n, quad, logdet, grad, mean, mean_se)
+        grad = np.concatenate([[g.grad(slope), g.grad_white], g_h])
+        return _finish(d.n, g.quad, g.logdet, grad, g.mean, g.mean_se)
 
 
 @dataclass(frozen=True)
