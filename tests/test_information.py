@@ -203,3 +203,33 @@ def test_mi_converges_over_the_lattice_spacing() -> None:
         old = Lattice(old_readings, pts, lat.radius, spacing, max(lat.radius, spacing))
         old_gains = mi_gain(post, post.condition(old.readings), cand, old)
         assert not np.allclose(old_gains, oracle, rtol=0.01)  # the previous definition fails
+
+
+def test_a_shifted_quadrature_lattice_keeps_mi_within_one_percent() -> None:
+    """A study re-draws MI's quadrature lattice per block of runs (``[study] layouts``) by
+    a sub-cell shift; the criterion must not move beyond the quadrature's own error. Oracle:
+    the dense definition on a 0.05 m lattice, as above; shifts of up to half a cell in each
+    direction, at the finest and coarsest spacing. Interior points move by the shift; the
+    clipped edge cells still tile the area (their areas, read back from the readings' noise
+    ``(sigma_n^2 + nugget) pi r^2 / c``, sum to it). Shifting the points without clipping
+    the edge cells missed by up to 5.2 % at the corner candidate (measured)."""
+    rng = np.random.default_rng(1)
+    flown = observe(CONV_SENSOR, Poses.nadir(rng.uniform(0.3, 1.3, (5, 2)), HEIGHT))
+    cand = observe(CONV_SENSOR, Poses.nadir(CONV_CAND, HEIGHT))
+    oracle = _mi_from_the_definition(flown, cand, 0.05)
+    post = make_prior(MODEL, CONV_LOWER, CONV_UPPER).condition(flown)
+    sigma2 = CONV_SENSOR.noise_std**2
+    for spacing in (0.1, 0.25):
+        base = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
+        for shift in ((0.5, -0.5), (-0.31, 0.17)):
+            lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing, shift=shift)
+            cell = CONV_AREA.size[0] / len(np.unique(base.centres[:, 0]))  # square lattice
+            inner = np.all(
+                (base.centres > cell) & (base.centres < CONV_AREA.size[0] - cell), axis=1
+            )
+            moved = lat.centres[inner] - base.centres[inner]
+            np.testing.assert_allclose(moved, np.tile(shift, (inner.sum(), 1)) * cell, atol=1e-12)
+            cells = sigma2 * math.pi * lat.taper**2 / lat.readings.noise_var
+            assert math.isclose(cells.sum(), CONV_AREA.size[0] * CONV_AREA.size[1], rel_tol=1e-12)
+            gains = mi_gain(post, post.condition(lat.readings), cand, lat)
+            np.testing.assert_allclose(gains, oracle, rtol=0.01, err_msg=f"{spacing} m, {shift}")

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from fieldsense.config import Config, from_mapping
-from fieldsense.study.cells import config_text
+from fieldsense.study.cells import cell_layout, config_text, lattice_shift, layout_offset
 from fieldsense.study.report import collect
 from fieldsense.study.runner import run_task, run_tasks, tasks_of
 
 # test_study.py's small study (2 x 2 m, 10 s at 5 Hz, 0 and 3 nodes) with two static
-# layouts: 3 cells without nodes (the layout does not matter) + 3 planners x 2 layouts
+# layouts: without nodes the grid and entropy cells do not depend on the layout, MI's does
+# (its quadrature lattice is re-drawn per layout); with 3 nodes every planner's does
 SMALL = """
 [area]
 size = [2.0, 2.0]
@@ -34,7 +35,7 @@ static_counts = [0, 3]
 layouts = 2
 """
 RUNS = 30
-CELLS = 3 + 3 * 2
+CELLS = 2 + 1 * 2 + 3 * 2
 
 
 @pytest.fixture
@@ -105,3 +106,16 @@ def test_a_dask_cluster_prepares_each_cell_once(cfg: Config, tmp_path: Path) -> 
     assert (local.prepared, local.reused) == (0, CELLS)
     np.testing.assert_array_equal(collect(cfg, local, RUNS).rmse, dask_rmse)
     np.testing.assert_array_equal(_rmse(cfg, tmp_path / "fresh"), dask_rmse)
+
+
+def test_layouts_redraw_mi_lattice_but_not_the_other_planners_cells(cfg: Config) -> None:
+    """``[study] layouts``: without static nodes the grid's and entropy's cells are the same
+    for every layout (one preparation serves all), MI's is re-drawn per layout; layout 0 is
+    unshifted and layout b's shift is the static offset's uniform deviates in cells."""
+    assert [cell_layout(0, p, 1) for p in ("grid", "entropy", "mi", "horizon")] == [0, 0, 1, 1]
+    assert cell_layout(3, "grid", 1) == 1
+    assert lattice_shift(cfg, 0) == (0.0, 0.0)
+    s = cfg.static.candidate_spacing
+    shift, offset = np.array(lattice_shift(cfg, 1)), np.array(layout_offset(cfg, 1))
+    assert np.all(np.abs(shift) <= 0.5)
+    np.testing.assert_allclose(shift * s, offset, atol=1e-12)

@@ -38,6 +38,7 @@ def make_lattice(
     spacing: float,
     nugget: float = 0.0,
     scale: float | None = None,
+    shift: tuple[float, float] = (0.0, 0.0),
 ) -> Lattice:
     """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice.
 
@@ -51,19 +52,49 @@ def make_lattice(
     (4e-4 at 0.25 m for the default 0.157 m), enough for the near-ties of a symmetric
     start to follow the lattice; at ``spacing <= scale`` it is below 1e-8. A point
     sensor has no scale: there the taper is the spacing and ``pi scale^2`` the cell (one
-    reading per lattice point, spacing-dependent).
+    reading per lattice point, spacing-dependent). ``shift`` moves every lattice point by
+    that fraction ``u`` of a lattice cell (each component within ``[-1/2, 1/2]``); the
+    cells at the area's edges are clipped to it (``1 + u`` and ``1 - u`` cells wide) and
+    their points sit at their centres, each reading's noise following its cell's area: the
+    cells still tile the area, and MI stays within the quadrature's error of the unshifted
+    value (0.7 % at the edges, tests/test_information.py).
+    A study re-draws it per block of runs (``[study] layouts``) so that its standard errors
+    cover the greedy path's sensitivity to it.
     """
     radius = sensor.footprint_radius(height)
     rho = scale if scale is not None else radius
     quad = min(spacing, rho) if rho > 0 else spacing
-    pts = lattice_points(area, quad)
     nx, ny = lattice_shape(area, quad)
-    cell = (area.size[0] / nx) * (area.size[1] / ny)
+    if not all(-0.5 <= u <= 0.5 for u in shift):
+        raise ValueError(f"lattice shift {shift} is not within half a cell")
+    xs, wx = _shifted_axis(nx, shift[0], area.size[0])
+    ys, wy = _shifted_axis(ny, shift[1], area.size[1])
+    xx, yy = np.meshgrid(xs, ys)
+    pts = np.column_stack([xx.ravel(), yy.ravel()])  # row by row from the lowest y
+    cell = np.outer(wy, wx).ravel()
+    base = observe(sensor, Poses.nadir(pts, height))
+    # cell <= ~1.5^2 scale^2 < pi scale^2, so the total exceeds the nugget: the noise stays
+    # positive
     per_reading = math.pi * rho**2 if rho > 0 else cell
     if rho <= 0:
         rho = spacing
-    base = observe(sensor, Poses.nadir(pts, height))
-    # cell <= ~scale^2 < pi scale^2, so the total exceeds the nugget: the noise stays positive
     total = (base.noise_var + nugget) * per_reading / cell
     readings = Readings(base.footprint, total - nugget)
     return Lattice(readings, readings.footprint.centres(), radius, quad, rho)
+
+
+def _shifted_axis(n: int, u: float, length: float) -> tuple[Array, Array]:
+    """Points (m) and widths (m) of the ``n`` cells of an axis ``length`` long shifted by
+    ``u`` cells: the interior points move by ``u`` cells; each end cell is clipped to the
+    axis (``1 + u`` and ``1 - u`` cells wide) and its point sits at its centre, so that the
+    points stand for the axis as a midpoint rule (unshifted: :func:`lattice_points`, to
+    the last bit)."""
+    c = length / n
+    x = (np.arange(n) + 0.5) * length / n + u * c
+    w = np.full(n, c)
+    if u != 0.0 and n > 1:
+        w[0], w[-1] = (1.0 + u) * c, (1.0 - u) * c
+        x[0], x[-1] = w[0] / 2, length - w[-1] / 2
+    elif n == 1:
+        x[0] = 0.5 * length
+    return x, w

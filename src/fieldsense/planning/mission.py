@@ -82,12 +82,19 @@ def static_readings(cfg: Config, poses: Poses) -> Readings:
     return observe(sensor_from_config(cfg), poses)
 
 
-def problem(cfg: Config, prior: Posterior) -> Problem:
-    """The planning problem of ``cfg`` given a prior already conditioned on static nodes."""
+def problem(cfg: Config, prior: Posterior, shift: tuple[float, float] = (0.0, 0.0)) -> Problem:
+    """The planning problem of ``cfg`` given a prior already conditioned on static nodes;
+    ``shift``: MI's quadrature lattice offset, as a fraction of its cell
+    (:func:`fieldsense.planning.lattice.make_lattice`)."""
     area = area_from_config(cfg)
     sensor = sensor_from_config(cfg)
     lattice = make_lattice(
-        area, sensor, cfg.platform.height, cfg.static.candidate_spacing, cfg.field.nugget
+        area,
+        sensor,
+        cfg.platform.height,
+        cfg.static.candidate_spacing,
+        cfg.field.nugget,
+        shift=shift,
     )
     box = cfg.study.score_region
     score = ((box[0][0], box[0][1]), (box[1][0], box[1][1])) if box else None

@@ -20,10 +20,15 @@ the planner's index in ``("grid", "entropy", "mi", "horizon")``. A run's numbers
 depend on how runs are grouped or on how many workers compute them.
 
 Layouts. With ``[study] layouts = L`` the runs are split into ``L`` consecutive blocks
-(run ``r`` in block ``r L // runs``), and block ``b >= 1`` places its static nodes over the
-candidate lattice shifted by an offset uniform within one lattice cell, from
-``default_rng([seed, 4, b])``; block 0 keeps the unshifted lattice (``L = 1``: the paper's
-single layout). RMSE is scored over ``[study] score_region`` (default: the whole area).
+(run ``r`` in block ``r L // runs``), and block ``b >= 1`` re-draws the study's two
+arbitrary lattices by one offset ``u`` uniform in ``[-1/2, 1/2]^2`` cells, from
+``default_rng([seed, 4, b])``: the static nodes are placed over the candidate lattice
+shifted by ``u`` of its cell, and MI's quadrature lattice (MI and any planner that reads
+it: all but the grid and entropy) is shifted by ``u`` of its own cell. A greedy path is a
+discontinuous function of its criterion, so a shift that leaves the criterion unchanged
+within its quadrature error can send the drone elsewhere; over blocks, the standard errors
+cover that. Block 0 keeps the unshifted lattices (``L = 1``: the paper's single layout and
+path). RMSE is scored over ``[study] score_region`` (default: the whole area).
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ from fieldsense.planning.planners.base import Plan
 from fieldsense.sensing.readings import Readings, sampling_matrix
 
 PLANNER_INDEX = {"grid": 0, "entropy": 1, "mi": 2, "horizon": 3}
+LATTICE_FREE = ("grid", "entropy")  # planners that never read MI's quadrature lattice
 STUDY_SEEDS = (
     "field of run r: numpy default_rng([seed, 0, r]); its mean: mean + mean_std * z, z the "
     "standard normal of default_rng([seed, 3, r]) (mean itself for mean_std = 0 or inf); "
@@ -65,8 +71,9 @@ STUDY_SEEDS = (
     "static nodes: default_rng([seed, 1, c, r]); mobile readings' noise of run r in cell "
     "(c, planner p): default_rng([seed, 2, c, i_p, r]), i_p = 0, 1, 2, 3 for grid, entropy, "
     "mi, horizon; "
-    "static layout b >= 1: candidate lattice offset default_rng([seed, 4, b]).uniform(-s/2, "
-    "s/2, 2), s = static.candidate_spacing; run r uses layout r * layouts // runs"
+    "layout b >= 1: static candidate lattice offset default_rng([seed, 4, b]).uniform(-s/2, "
+    "s/2, 2), s = static.candidate_spacing, and MI's quadrature lattice shifted by the same "
+    "uniform deviates in units of its own cell; run r uses layout r * layouts // runs"
 )
 
 
@@ -113,6 +120,21 @@ def layout_offset(cfg: Config, layout: int) -> tuple[float, float]:
     return (float(dx), float(dy))
 
 
+def lattice_shift(cfg: Config, layout: int) -> tuple[float, float]:
+    """MI's quadrature-lattice offset of layout ``layout``, as a fraction of its cell (0:
+    none): the deviates of :func:`layout_offset` in units of the cell."""
+    if layout == 0:
+        return (0.0, 0.0)
+    du, dv = np.random.default_rng([cfg.study.seed, 4, layout]).uniform(-0.5, 0.5, 2)
+    return (float(du), float(dv))
+
+
+def cell_layout(static: int, planner: str, layout: int) -> int:
+    """The layout a cell depends on: 0 (the only one) when it has no static nodes and its
+    planner does not read MI's lattice."""
+    return layout if static > 0 or planner not in LATTICE_FREE else 0
+
+
 def score_mask(cfg: Config, area: Area) -> NDArray[np.bool_]:
     """``(ny, nx)`` cells RMSE is scored on: centres inside ``[study] score_region``."""
     box = cfg.study.score_region
@@ -156,8 +178,8 @@ _config = cell_config
 
 def prepare(text: str, static: int, planner: str, layout: int = 0) -> Cell:
     """The shared part of cell ``(static, planner)`` of the study configured by ``text``,
-    with static layout ``layout`` (irrelevant, so 0, without static nodes)."""
-    return _prepare(text, static, planner, layout if static > 0 else 0)
+    with layout ``layout`` (see :func:`cell_layout`)."""
+    return _prepare(text, static, planner, cell_layout(static, planner, layout))
 
 
 @lru_cache(maxsize=2)
@@ -184,7 +206,7 @@ def build(text: str, static: int, planner: str, layout: int, placement: Placemen
     area = area_from_config(cfg)
     prior = prior_from_config(cfg)
     s_read = static_readings(cfg, placement.poses)
-    prob = problem(cfg, prior.condition(s_read))
+    prob = problem(cfg, prior.condition(s_read), lattice_shift(cfg, layout))
     fleet = plan_fleet(cfg, prob, planner)
     times, _, mobile = fleet_readings(fleet, prob)
     steps = steps_of(cfg)

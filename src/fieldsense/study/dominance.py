@@ -34,7 +34,7 @@ def margins(res: Results, planner: str) -> list[dict[str, Any]]:
     n_layouts = int(res.layout.max()) + 1
     rows: list[dict[str, Any]] = []
     for i, c in enumerate(res.statics):
-        clustered = n_layouts > 1 and c > 0
+        clustered = n_layouts > 1
         means = res.rmse[i].mean(axis=1)  # (planner, time)
         rival = np.array(others)[np.argmin(means[others], axis=0)]  # (time,)
         mean, se = paired(_diagonal(res.rmse[i], j, rival), res.layout, clustered)

@@ -36,7 +36,14 @@ from fieldsense._version import __version__
 from fieldsense.errors import OutputError
 from fieldsense.io.tables import atomic_path
 from fieldsense.planning.placement import Placement
-from fieldsense.study.cells import Cell, _single_thread_blas, build, built, placement_of
+from fieldsense.study.cells import (
+    Cell,
+    _single_thread_blas,
+    build,
+    built,
+    cell_layout,
+    placement_of,
+)
 
 DIGEST = 16
 """Hex digits of a SHA-256 kept in a preparation's file name."""
@@ -63,7 +70,7 @@ T = TypeVar("T", bound=_Task)
 
 @dataclass(frozen=True)
 class CellKey:
-    """One cell of a study: static count, planner and static layout (0 without nodes)."""
+    """One cell of a study: static count, planner and layout (:func:`cell_layout`)."""
 
     static: int
     planner: str
@@ -76,7 +83,7 @@ class CellKey:
 
 def key_of(task: _Task) -> CellKey:
     """The cell a task of runs belongs to."""
-    return CellKey(task.static, task.planner, task.layout if task.static > 0 else 0)
+    return CellKey(task.static, task.planner, cell_layout(task.static, task.planner, task.layout))
 
 
 def cells_of(tasks: Iterable[_Task]) -> list[CellKey]:

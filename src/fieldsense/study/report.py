@@ -3,9 +3,10 @@
 The paper's claims (DESIGN section 8) are checked on paired differences of RMSE over runs
 (the planners and static counts share each run's field): every verdict states the mean
 difference ``d`` of the runs and its standard error, and is confirmed only at ``d >= 2 SE``.
-With several static layouts (``[study] layouts``) the runs of a layout's block share its
-placement and plan, so the standard error is that of the blocks' means (``n`` = layouts);
-otherwise it is that of the runs, conditional on the one layout. The claims
+With several layouts (``[study] layouts``) the runs of a layout's block share its
+placement, its lattices and plans, so the standard error is that of the blocks' means
+(``n`` = layouts, whatever the static count); otherwise it is that of the runs,
+conditional on the one layout and its paths. The claims
 (``claims.csv``):
 
 1. *greedy planners lead early*: at the first quarter of the budget the grid's RMSE exceeds
@@ -231,7 +232,7 @@ def claims(res: Results) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     cross = []
     for i, c in enumerate(res.statics):
-        clusters = n_layouts if n_layouts > 1 and c > 0 else 0
+        clusters = n_layouts if n_layouts > 1 else 0
         curves = {p: res.rmse[i, idx[p]] for p in ("grid", "entropy", "mi")}  # (run, time)
 
         def cmp(

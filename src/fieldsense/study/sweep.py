@@ -193,7 +193,7 @@ def best_at_end(res: Results) -> tuple[list[str], Array, Array]:
     (runner-up minus best, degC) with its standard error over runs."""
     final = res.rmse[..., -1]  # (static, planner, run); each point's last step is its end
     names, margin, se = [], [], []
-    for i, c in enumerate(res.statics):
+    for i in range(len(res.statics)):
         order = np.argsort(final[i].mean(axis=1))
         names.append(res.planners[order[0]])
         if len(order) < 2:
@@ -201,7 +201,7 @@ def best_at_end(res: Results) -> tuple[list[str], Array, Array]:
             se.append(np.nan)
             continue
         layouts = int(res.layout.max()) + 1
-        m, s = paired(final[i, order[1]] - final[i, order[0]], res.layout, layouts > 1 and c > 0)
+        m, s = paired(final[i, order[1]] - final[i, order[0]], res.layout, layouts > 1)
         margin.append(float(m))
         se.append(float(s))
     return names, np.array(margin), np.array(se)
