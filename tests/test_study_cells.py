@@ -119,3 +119,23 @@ def test_layouts_redraw_mi_lattice_but_not_the_other_planners_cells(cfg: Config)
     shift, offset = np.array(lattice_shift(cfg, 1)), np.array(layout_offset(cfg, 1))
     assert np.all(np.abs(shift) <= 0.5)
     np.testing.assert_allclose(shift * s, offset, atol=1e-12)
+
+
+def test_a_folder_of_the_previous_layout_scheme_is_refused(cfg: Config, tmp_path: Path) -> None:
+    """A folder keyed as before layouts shifted MI's lattice (the configuration's SHA-256
+    alone) holds other numbers for the same configuration with several layouts: refused.
+    With one layout nothing changed, and the key is as before (old folders resume)."""
+    import hashlib
+    import json
+
+    from fieldsense.errors import InputError
+    from fieldsense.study.runner import Store
+
+    text = config_text(cfg)
+    old = {"config_sha256": hashlib.sha256(text.encode()).hexdigest()}
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "manifest.json").write_text(json.dumps(old))
+    with pytest.raises(InputError, match="another configuration"):
+        Store(tmp_path, text)
+    one = config_text(cfg.with_values(study={"layouts": 1}))
+    assert Store(tmp_path / "one", one).key == hashlib.sha256(one.encode()).hexdigest()

@@ -302,7 +302,8 @@ class StudyConfig:
     layouts: int = _key(
         1,
         "",
-        "static layouts, one per block of runs (1: the paper's single layout)",
+        "layouts, one per block of runs: the static candidate lattice and MI's quadrature "
+        "lattice shifted within a cell (1: the paper's single layout and path)",
         "int",
         ">= 1",
         lambda v: v >= 1,

@@ -34,6 +34,7 @@ from fieldsense.errors import InputError, OutputError
 from fieldsense.gp.prior import area_from_config
 from fieldsense.io.tables import atomic_path
 from fieldsense.study.cells import (
+    STUDY_SEEDS,
     Cell,
     _single_thread_blas,
     built,
@@ -130,7 +131,12 @@ class Store:
 
     def __init__(self, out: Path, text: str) -> None:
         self.dir = out / "parts"
-        self.key = hashlib.sha256(text.encode()).hexdigest()
+        # with several layouts, the seed scheme too: since layouts shift MI's lattice, the
+        # same configuration computes other numbers, and an older folder must not resume
+        layouts = cell_config(text).study.layouts > 1
+        self.key = hashlib.sha256(
+            (f"{text}\n{STUDY_SEEDS}" if layouts else text).encode()
+        ).hexdigest()
         self.damaged: list[Path] = []
         self.prepared = 0  # cells prepared by the last run_tasks, in whichever process
         self.reused = 0  # cells it read back from the folder
