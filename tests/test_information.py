@@ -149,13 +149,14 @@ def _mi_from_the_definition(flown: Readings, cand: Readings, spacing: float) -> 
     gp.dense.footprint_covariance) and the definition of S in DESIGN section 6: lattice
     reading j with total noise ``sigma_n^2 pi r^2 / c`` (c its cell), divided by
     ``1 - w_j``, ``w_j = exp(-d_j^2 / 2 r^2)``; conditional variances by direct solves."""
-    lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
+    pts = lattice_points(CONV_AREA, spacing)  # cell-centred, written out independently
+    lattice = observe(CONV_SENSOR, Poses.nadir(pts, HEIGHT))
     r = CONV_SENSOR.footprint_radius(HEIGHT)
     side = 1.6 / round(1.6 / spacing)
     noise_s = CONV_SENSOR.noise_std**2 * math.pi * r**2 / side**2
-    allr = Readings.concat([flown, cand, lat.readings])
+    allr = Readings.concat([flown, cand, lattice])
     cov = footprint_covariance(MODEL, allr.footprint, allr.footprint)
-    noise = np.concatenate([flown.noise_var, cand.noise_var, np.full(len(lat.centres), noise_s)])
+    noise = np.concatenate([flown.noise_var, cand.noise_var, np.full(len(pts), noise_s)])
     nA, nC = len(flown), len(cand)
 
     def cond_var(y: int, given: np.ndarray, extra: np.ndarray) -> float:
@@ -165,7 +166,7 @@ def _mi_from_the_definition(flown: Readings, cand: Readings, spacing: float) -> 
 
     out = []
     for k, centre in enumerate(cand.footprint.centres()):
-        w = np.exp(-np.sum((lat.centres - centre) ** 2, axis=1) / (2 * r**2))
+        w = np.exp(-np.sum((pts - centre) ** 2, axis=1) / (2 * r**2))
         keep = np.flatnonzero(w < 1 - 1e-12)
         given = np.concatenate([np.arange(nA), nA + nC + keep])
         extra = np.concatenate([np.zeros(nA), noise_s * w[keep] / (1 - w[keep])])
@@ -179,25 +180,28 @@ def _mi_from_the_definition(flown: Readings, cand: Readings, spacing: float) -> 
 
 
 def test_mi_converges_over_the_lattice_spacing() -> None:
-    """DESIGN section 6: S is the whole field at a fixed information density, so MI at a
-    fixed candidate tends to a continuum value as the spacing shrinks. Oracle: the
-    definition computed densely on a 0.05 m lattice (it moves by < 2e-4 nats going to
-    0.04 m, measured). Candidates at the centre, off-lattice, near an edge and near a
-    corner, after 5 readings. fieldsense's fast path (spectral solver, reverse Woodbury;
-    the lattice at min(spacing, r), so 0.16 m for 0.20 and 0.25 m on this 1.6 m area) is
-    within 1 % of it at 0.10 / 0.15 / 0.20 / 0.25 m (measured <= 0.26 %). The previous
-    definition (each reading of a lattice at the spacing with the sensor's noise,
-    rho = max(r, spacing)) moved by 27 % over the same spacings (0.889 -> 0.652 nats at
-    the centre) and misses the 1 % at each."""
+    """DESIGN section 6: S is the whole field at a fixed information density, read on a
+    quadrature lattice at the footprint radius whatever ``static.candidate_spacing``.
+    Oracle: the definition computed densely on a 0.05 m lattice (it moves by < 2e-4 nats
+    going to 0.04 m, measured). Candidates at the centre, off-lattice, near an edge and
+    near a corner, after 5 readings. The lattice is the same for every spacing, and
+    fieldsense's fast path (spectral solver, reverse Woodbury) is within 1 % of the oracle
+    (measured <= 0.26 %). The previous definition (each reading of a lattice at the
+    spacing with the sensor's noise, rho = max(r, spacing)) moved by 27 % over the
+    spacings (0.889 -> 0.652 nats at the centre) and misses the 1 % at each."""
     rng = np.random.default_rng(1)
     flown = observe(CONV_SENSOR, Poses.nadir(rng.uniform(0.3, 1.3, (5, 2)), HEIGHT))
     cand = observe(CONV_SENSOR, Poses.nadir(CONV_CAND, HEIGHT))
     oracle = _mi_from_the_definition(flown, cand, 0.05)
     post = make_prior(MODEL, CONV_LOWER, CONV_UPPER).condition(flown)
+    lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, 0.2)
+    assert lat.spacing == pytest.approx(CONV_SENSOR.footprint_radius(HEIGHT))
+    gains = mi_gain(post, post.condition(lat.readings), cand, lat)
+    np.testing.assert_allclose(gains, oracle, rtol=0.01)
     for spacing in (0.1, 0.15, 0.2, 0.25):
-        lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
-        gains = mi_gain(post, post.condition(lat.readings), cand, lat)
-        np.testing.assert_allclose(gains, oracle, rtol=0.01, err_msg=f"spacing {spacing} m")
+        other = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
+        np.testing.assert_array_equal(other.centres, lat.centres)
+        np.testing.assert_array_equal(other.readings.noise_var, lat.readings.noise_var)
         pts = lattice_points(CONV_AREA, spacing)
         old_readings = observe(CONV_SENSOR, Poses.nadir(pts, HEIGHT))
         old = Lattice(old_readings, pts, lat.radius, spacing, max(lat.radius, spacing))
@@ -209,7 +213,7 @@ def test_a_shifted_quadrature_lattice_keeps_mi_within_one_percent() -> None:
     """A study re-draws MI's quadrature lattice per block of runs (``[study] layouts``) by
     a sub-cell shift; the criterion must not move beyond the quadrature's own error. Oracle:
     the dense definition on a 0.05 m lattice, as above; shifts of up to half a cell in each
-    direction, at the finest and coarsest spacing. Interior points move by the shift; the
+    direction. Interior points move by the shift; the
     clipped edge cells still tile the area (their areas, read back from the readings' noise
     ``(sigma_n^2 + nugget) pi r^2 / c``, sum to it). Shifting the points without clipping
     the edge cells missed by up to 5.2 % at the corner candidate (measured)."""
@@ -219,7 +223,7 @@ def test_a_shifted_quadrature_lattice_keeps_mi_within_one_percent() -> None:
     oracle = _mi_from_the_definition(flown, cand, 0.05)
     post = make_prior(MODEL, CONV_LOWER, CONV_UPPER).condition(flown)
     sigma2 = CONV_SENSOR.noise_std**2
-    for spacing in (0.1, 0.25):
+    for spacing in (0.2,):  # the quadrature lattice is at r whatever the spacing
         base = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing)
         for shift in ((0.5, -0.5), (-0.31, 0.17)):
             lat = make_lattice(CONV_AREA, CONV_SENSOR, HEIGHT, spacing, shift=shift)

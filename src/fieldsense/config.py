@@ -244,7 +244,13 @@ class StaticConfig:
         _height,
     )
     candidate_spacing: float = _key(
-        0.2, "m", "lattice of candidate poses over the area", "number", "> 0", _positive
+        0.2,
+        "m",
+        "lattice of the static nodes' candidate poses over the area (MI's S has its own, "
+        "at the footprint radius)",
+        "number",
+        "> 0",
+        _positive,
     )
 
 

@@ -75,8 +75,9 @@ class Lattice:
     radius
         The candidate readings' footprint radius (m).
     spacing
-        The lattice's spacing (m): ``static.candidate_spacing``, or the taper if that
-        is finer (:func:`fieldsense.planning.lattice.make_lattice`).
+        The lattice's spacing (m): the taper (footprint sensors), or
+        ``static.candidate_spacing`` for a point sensor
+        (:func:`fieldsense.planning.lattice.make_lattice`).
     taper
         ``rho`` (m) of the soft exclusion.
     """

@@ -42,28 +42,29 @@ def make_lattice(
 ) -> Lattice:
     """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice.
 
-    ``S`` stands for the whole field read at a fixed density, whatever the spacing: one
-    reading of the sensor's noise per ``pi scale^2`` of ground, each lattice reading
-    standing for its cell of area ``c``, so its total noise variance (sensor noise plus the
-    ``nugget``, degC^2) is ``(sigma_n^2 + nugget) pi scale^2 / c``; the soft exclusion's
-    width ``rho`` is ``scale`` (m). ``scale`` defaults to the footprint radius at
-    ``height`` (DESIGN section 6). The lattice is laid at ``min(spacing, scale)``: a
-    coarser one would resolve the taper only to ``exp(-2 pi^2 scale^2 / spacing^2)``
-    (4e-4 at 0.25 m for the default 0.157 m), enough for the near-ties of a symmetric
-    start to follow the lattice; at ``spacing <= scale`` it is below 1e-8. A point
-    sensor has no scale: there the taper is the spacing and ``pi scale^2`` the cell (one
-    reading per lattice point, spacing-dependent). ``shift`` moves every lattice point by
-    that fraction ``u`` of a lattice cell (each component within ``[-1/2, 1/2]``); the
-    cells at the area's edges are clipped to it (``1 + u`` and ``1 - u`` cells wide) and
-    their points sit at their centres, each reading's noise following its cell's area: the
-    cells still tile the area, and MI stays within the quadrature's error of the unshifted
-    value (0.7 % at the edges, tests/test_information.py).
-    A study re-draws it per block of runs (``[study] layouts``) so that its standard errors
-    cover the greedy path's sensitivity to it.
+    ``S`` stands for the whole field read at a fixed density: one reading of the sensor's
+    noise per ``pi scale^2`` of ground, each lattice reading standing for its cell of area
+    ``c``, so its total noise variance (sensor noise plus the ``nugget``, degC^2) is
+    ``(sigma_n^2 + nugget) pi scale^2 / c``; the soft exclusion's width ``rho`` is
+    ``scale`` (m), by default the footprint radius at ``height`` (DESIGN section 6).
+
+    The lattice is a quadrature, laid at ``scale`` whatever ``spacing`` (the static nodes'
+    ``static.candidate_spacing``): there the criterion is within 1 % of its definition on
+    a 0.05 m lattice, and a finer one costs about 6x per decision without making the
+    greedy path better defined (docs/design.md, "MI's quadrature"). A point sensor has no
+    scale: there the lattice is at ``spacing``, the taper is the spacing and each lattice
+    point one reading of the sensor's noise (the discrete criterion).
+
+    ``shift`` moves the lattice by that fraction ``u`` of a cell (each component within
+    ``[-1/2, 1/2]``); the cells at the area's edges are clipped to it (``1 + u`` and
+    ``1 - u`` cells wide), their points at their centres and their readings' noise
+    following their areas, so the cells still tile the area and MI stays within the
+    quadrature's error (0.7 % at the edges, tests/test_information.py). A study re-draws
+    it per block of runs (``[study] layouts``).
     """
     radius = sensor.footprint_radius(height)
     rho = scale if scale is not None else radius
-    quad = min(spacing, rho) if rho > 0 else spacing
+    quad = rho if rho > 0 else spacing
     nx, ny = lattice_shape(area, quad)
     if not all(-0.5 <= u <= 0.5 for u in shift):
         raise ValueError(f"lattice shift {shift} is not within half a cell")
