@@ -223,9 +223,9 @@ class PlannerConfig:
         10.0, "s", "of flight between refits when learn = true", "number", "> 0", _positive
     )
     horizon: int = _key(
-        8,
+        4,
         "",
-        "decisions the horizon planner looks ahead (1: greedy MI)",
+        "decisions the horizon planner's receding-horizon MI candidate looks ahead (1: none)",
         "int",
         "in [1, 100]",
         lambda v: 1 <= v <= 100,

@@ -49,8 +49,8 @@ def _options(c: argparse.ArgumentParser) -> None:
         "--planner",
         choices=["grid", "entropy", "mi", "horizon"],
         default="mi",
-        help="fixed grid, greedy maximum entropy, greedy mutual information or receding-horizon "
-        "MI ([planner] horizon decisions ahead) (default: mi)",
+        help="fixed grid, greedy maximum entropy, greedy mutual information or the "
+        "whole-flight hedge of them, horizon (default: mi)",
     )
     c.add_argument(
         "--nodes",

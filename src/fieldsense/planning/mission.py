@@ -25,14 +25,14 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.fleet import FleetGreedy, FleetGrid, FleetPlan
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
-from fieldsense.planning.planners.horizon import HorizonPlanner
+from fieldsense.planning.planners.hedge import HedgePlanner
 from fieldsense.sensing.readings import Readings, observe
 
 PLANNERS: dict[str, Callable[[], Planner]] = {
     "grid": GridPlanner,
     "entropy": lambda: GreedyPlanner("entropy"),
     "mi": lambda: GreedyPlanner("mi"),
-    "horizon": HorizonPlanner,
+    "horizon": HedgePlanner,
 }
 
 

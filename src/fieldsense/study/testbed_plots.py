@@ -21,7 +21,7 @@ LABELS = {
     "grid": "fixed grid",
     "entropy": "greedy max. entropy",
     "mi": "greedy MI",
-    "horizon": "receding-horizon MI",
+    "horizon": "horizon (hedged whole-flight plan)",
 }
 
 

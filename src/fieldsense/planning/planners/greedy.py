@@ -16,6 +16,7 @@ not increase distances).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -39,7 +40,15 @@ class GreedyPlanner:
     def name(self) -> str:
         return self.criterion
 
-    def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
+    def plan(
+        self,
+        problem: Problem,
+        progress: Progress | None = None,
+        *,
+        visit: Callable[[float, Posterior], None] | None = None,
+    ) -> Plan:
+        """The greedy path; ``visit(t, posterior)`` (if given) after each decision, with the
+        posterior given every reading up to ``t`` (s)."""
         p = problem.platform
         if self.criterion == "mi" and problem.lattice is None:
             raise ValueError("the MI planner needs the problem's candidate lattice")
@@ -65,6 +74,8 @@ class GreedyPlanner:
             times.append(t)
             points.append(nxt)
             gains.append(float(gain[k]))
+            if visit is not None:
+                visit(t, post)
             if progress is not None:
                 progress(min(len(gains), decisions), decisions)
         path = np.column_stack([np.array(points), np.full(len(points), p.height)])

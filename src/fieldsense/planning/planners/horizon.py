@@ -1,4 +1,7 @@
-"""Receding-horizon mutual information over straight path segments (``--planner horizon``).
+"""Receding-horizon mutual information over straight path segments (a horizon candidate).
+
+The ``horizon`` planner (:mod:`fieldsense.planning.planners.hedge`) plans this path as one
+of its candidates when ``[planner] horizon > 1``.
 
 Greedy MI (:mod:`fieldsense.planning.planners.greedy`) looks one decision ahead: once the
 readings around it are spent it wanders among low gains while unexplored ground lies a few
@@ -28,12 +31,14 @@ cost stays one MI evaluation of ``horizon x candidates`` readings per decision.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from fieldsense._typing import Array, Progress
 from fieldsense.geometry.poses import Poses
+from fieldsense.gp.posterior import Posterior
 from fieldsense.planning.information import best, mi_gain
 from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
@@ -53,9 +58,17 @@ class HorizonPlanner:
 
     @property
     def name(self) -> str:
-        return "horizon"
+        return "receding-mi"
 
-    def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
+    def plan(
+        self,
+        problem: Problem,
+        progress: Progress | None = None,
+        *,
+        visit: Callable[[float, Posterior], None] | None = None,
+    ) -> Plan:
+        """The path; ``visit(t, posterior)`` (if given) after each decision, with the
+        posterior given every reading up to ``t`` (s)."""
         p = problem.platform
         if problem.lattice is None:
             raise ValueError("the horizon planner needs the problem's candidate lattice")
@@ -83,6 +96,8 @@ class HorizonPlanner:
             times.append(t)
             points.append(nxt)
             gains.append(float(score[k]))
+            if visit is not None:
+                visit(t, post)
             if progress is not None:
                 progress(min(len(gains), decisions), decisions)
         path = np.column_stack([np.array(points), np.full(len(points), p.height)])
