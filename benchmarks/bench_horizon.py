@@ -1,11 +1,13 @@
-"""Planning time of the receding-horizon MI planner against greedy MI and the grid.
+"""Planning time of the horizon planner against the planners it plans itself.
 
 Run: ``.venv/bin/python benchmarks/bench_horizon.py [--repeats N] [--threads N]
 [--static C] [--horizon H]``. Plans the default 120 s flight (31 Hz, 16 candidates, the
 default arena and MI lattice) after ``C`` static nodes placed by greedy MI, and prints the
-median wall time of ``N`` plans per planner (after one warm-up plan of the grid), with the
-BLAS threads pinned and printed and the machine's load average. The issue asks for a 120 s
-flight planned "in seconds"; the figure says whether it is.
+median wall time of ``N`` plans per planner (after one warm-up plan of the grid): the grid,
+greedy entropy, greedy MI, receding-horizon MI with ``H`` (when ``H > 1``) and the horizon
+planner, which plans all of these and its splices. BLAS threads are pinned and printed, and
+the machine's load average before and after. The issue asks for a 120 s flight planned "in
+seconds"; the figure says whether it is.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from fieldsense.config import Config
 from fieldsense.gp.prior import prior_from_config
 from fieldsense.planning.mission import make_planner, place_static, problem, static_readings
 from fieldsense.planning.planners.base import Planner, Problem
+from fieldsense.planning.planners.hedge import HedgePlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
 
 
@@ -55,16 +58,18 @@ def main() -> None:
         libs = ", ".join(f"{i['internal_api']} {i['num_threads']}" for i in threadpool_info())
         print(f"BLAS threads: {libs}; load average {os.getloadavg()[0]:.1f} (1 min)")
         prob = _problem(cfg, args.static)
-        planners: list[Planner] = [
-            make_planner("grid"),
-            make_planner("mi"),
-            HorizonPlanner(args.horizon),
+        depth = prob.planner.horizon if args.horizon is None else args.horizon
+        planners: list[tuple[str, Planner]] = [
+            ("grid", make_planner("grid")),
+            ("entropy", make_planner("entropy")),
+            ("mi", make_planner("mi")),
         ]
+        if depth > 1:
+            planners.append((f"receding-horizon MI (H = {depth})", HorizonPlanner(depth)))
+        planners.append((f"horizon (H = {depth})", HedgePlanner(depth)))
         make_planner("grid").plan(prob)  # warm-up
-        for planner in planners:
+        for name, planner in planners:
             med, times = median_time(partial(planner.plan, prob), args.repeats)
-            depth = prob.planner.horizon if args.horizon is None else args.horizon
-            name = planner.name + (f" (H = {depth})" if planner.name == "horizon" else "")
             print(
                 f"{name}: 120 s flight with {args.static} static nodes planned in median "
                 f"{med:.2f} s over {len(times)} runs ({', '.join(f'{t:.2f}' for t in times)})"

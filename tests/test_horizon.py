@@ -1,5 +1,6 @@
-"""The receding-horizon MI planner: limits, the greedy-MI special case, determinism, and
-the study's paired margin to the best other planner."""
+"""Receding-horizon MI (a candidate of the horizon planner): the greedy-MI special case,
+determinism; every horizon-planner candidate's limits; the study's paired margin to the best
+other planner."""
 
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ from hypothesis import strategies as st
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.prior import area_from_config, prior_from_config
-from fieldsense.planning.mission import make_planner, problem
+from fieldsense.planning.mission import problem
 from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
+from fieldsense.planning.planners.hedge import HedgePlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner, segment_rates
 from fieldsense.sensing.readings import observe
 from fieldsense.study.dominance import margins, verdict
@@ -72,10 +74,10 @@ def test_longer_horizon_plans_another_path() -> None:
 def test_the_configured_horizon_is_used_and_the_same_problem_gives_the_same_plan() -> None:
     cfg = SMALL.with_values(planner={"horizon": 3})
     prob = _problem(cfg)
-    a, b = make_planner("horizon").plan(prob), HorizonPlanner(3).plan(prob)
+    a, b = HorizonPlanner().plan(prob), HorizonPlanner(3).plan(prob)
     np.testing.assert_array_equal(a.path, b.path)
     np.testing.assert_array_equal(a.t, b.t)
-    assert a.planner == "horizon"
+    assert not np.array_equal(a.path, HorizonPlanner(2).plan(prob).path)
 
 
 @settings(
@@ -91,7 +93,7 @@ def test_the_configured_horizon_is_used_and_the_same_problem_gives_the_same_plan
     corner=st.tuples(st.floats(0.0, 0.8), st.floats(0.0, 0.8)),
     extent=st.tuples(st.floats(0.1, 1.2), st.floats(0.1, 1.2)),
     where=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
-    horizon=st.integers(1, 6),
+    horizon=st.integers(1, 4),
     candidates=st.integers(1, 12),
     rings=st.integers(1, 3),
 )
@@ -120,7 +122,12 @@ def test_budget_speed_and_region_are_never_exceeded(
         planner={"candidates": candidates, "rings": rings},
     )
     prob = _problem(cfg)
-    _check_limits(cfg, prob, HorizonPlanner(horizon).plan(prob))
+    # every candidate of the horizon planner: the rivals, receding-horizon MI (horizon > 1)
+    # and every splice, screened or confirmed
+    cands = HedgePlanner(horizon).candidates(prob)
+    assert any(c.label.startswith("receding") for c in cands) == (horizon > 1)
+    for c in cands:
+        _check_limits(cfg, prob, c.plan)
 
 
 def test_segments_stop_at_the_region_edge_and_keep_the_first_move() -> None:

@@ -195,9 +195,9 @@ class HedgePlanner:
         for label, planner in greedy:
             rec = _Recorder(expected, switches, [expected.rmse(problem.prior)])
             plan = planner.plan(problem, tick, visit=rec)
-            rivals.append(Candidate(plan, np.array(rec.curve), label))
+            rivals.append(Candidate(drop_still_legs(plan), np.array(rec.curve), label))
             records.append(rec)
-        grid = GridPlanner().plan(problem)
+        grid = drop_still_legs(GridPlanner().plan(problem))
         rivals.insert(2, Candidate(grid, expected.curve(grid, times, problem.prior, 0.0), "grid"))
         best = np.min([c.curve for c in rivals[:3]], axis=0)
         for c in rivals:
@@ -235,7 +235,8 @@ def _splices(
                 score = worst_ratio(curve, best_at)
                 out.append(Candidate(plan, curve, label, score, b, s, False))
     for c in sorted(out, key=lambda c: c.score)[:CONFIRM]:
-        assert c.base is not None and c.switch is not None
+        assert c.base is not None
+        assert c.switch is not None
         k = int(np.searchsorted(times, c.switch + 1e-9))
         post = records[c.base].states[c.switch]
         rest = expected.curve(c.plan, times[k:], post, c.switch)
@@ -269,9 +270,7 @@ def splice(
         (float(area.x[ix.max()] + half), float(area.y[iy.max()] + half)),
     )
     here = base.positions(np.array([s]))[0]
-    rest = replace(
-        p, start=(float(here[0]), float(here[1])), budget_s=p.budget_s - s
-    )
+    rest = replace(p, start=(float(here[0]), float(here[1])), budget_s=p.budget_s - s)
     cover = GridPlanner().plan(replace(problem, prior=post, platform=rest, score_region=box))
     if len(cover.t) < 3:
         return None
@@ -279,4 +278,13 @@ def splice(
     t = np.concatenate([base.t[keep], [s], s + cover.t[1:]])
     path = np.vstack([base.path[keep], here[None, :], cover.path[1:]])
     gains = np.concatenate([base.gains[: int(keep.sum())], np.full(len(cover.t) - 1, np.nan)])
-    return Plan(t, path, gains, base.planner)
+    return drop_still_legs(Plan(t, path, gains, base.planner))
+
+
+def drop_still_legs(plan: Plan) -> Plan:
+    """``plan`` without its zero-duration legs (the grid planner's lattice clamped onto one
+    point in a narrow flight region repeats a waypoint): the same path, readings and times."""
+    moves = np.concatenate([[True], np.diff(plan.t) > 1e-12])
+    if np.all(moves):
+        return plan
+    return Plan(plan.t[moves], plan.path[moves], plan.gains[moves[1:]], plan.planner)

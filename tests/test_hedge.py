@@ -1,0 +1,143 @@
+"""The whole-flight hedging planner (``--planner horizon``): its expected-RMSE curves against
+a dense posterior built from the definition, its choice, its splices and its rivals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fieldsense.config import Config
+from fieldsense.gp.prior import area_from_config, prior_from_config
+from fieldsense.planning.mission import make_planner, problem
+from fieldsense.planning.planners.base import Plan, Problem
+from fieldsense.planning.planners.greedy import GreedyPlanner
+from fieldsense.planning.planners.grid import GridPlanner
+from fieldsense.planning.planners.hedge import (
+    Candidate,
+    Expected,
+    HedgePlanner,
+    decision_times,
+    worst_ratio,
+)
+from fieldsense.planning.planners.horizon import HorizonPlanner
+
+# The small setting of tests/test_horizon.py (2 x 2 m, 5 Hz), the defaults' physics.
+SMALL = Config().with_values(
+    area={"size": (2.0, 2.0), "resolution": 0.1, "flight_region": ((0.3, 0.3), (1.7, 1.7))},
+    platform={"start": (1.0, 1.0), "budget_s": 6.0},
+    sensor={"rate_hz": 5.0},
+    static={"candidate_spacing": 0.25},
+    planner={"horizon": 1},
+)
+
+
+def _problem(cfg: Config) -> Problem:
+    return problem(cfg, prior_from_config(cfg))
+
+
+def _dense_curve(cfg: Config, plan: Plan, mask: np.ndarray) -> np.ndarray:
+    """Oracle: the dense GP (covariances from the kernel, no basis) conditioned from the
+    prior on the plan's readings up to each decision time, averaged over ``mask``."""
+    dense = prior_from_config(cfg.with_values(solver={"method": "dense"}))
+    prob = problem(cfg, dense)
+    area = area_from_config(cfg)
+    times, readings = plan.readings(prob.sensor, prob.rate)
+    out = []
+    for t in decision_times(cfg.platform.budget_s, cfg.platform.decision_period_s):
+        k = int(np.searchsorted(times, t + 1e-9, side="right"))
+        out.append(math.sqrt(dense.condition(readings[:k]).mean_variance(area, mask)))
+    return np.array(out)
+
+
+# long and fast enough for the grid to cover something after a switch
+SPLICED = SMALL.with_values(
+    platform={"budget_s": 8.0, "speed": 0.5}, study={"score_region": [[0.2, 0.4], [1.9, 1.6]]}
+)
+
+
+@pytest.fixture(scope="module")
+def small() -> tuple[Problem, list[Candidate]]:
+    prob = _problem(SPLICED)
+    return prob, HedgePlanner().candidates(prob)
+
+
+def test_exact_curves_match_a_dense_posterior_from_the_definition(
+    small: tuple[Problem, list[Candidate]],
+) -> None:
+    prob, cands = small
+    cfg = SPLICED
+    mask = Expected(prob).mask
+    assert 0 < mask.sum() < mask.size  # the score region is a strict subset of the area
+    exact = [c for c in cands if c.exact]
+    assert {c.label for c in exact} >= {"mi", "entropy", "grid"}
+    assert any(c.switch is not None for c in exact)  # at least one confirmed splice
+    splice = next(c for c in exact if c.switch is not None)
+    for c in (exact[0], next(c for c in exact if c.label == "grid"), splice):
+        # tolerance: the spectral basis' kernel error is 1e-6 of the sill (solver.tolerance)
+        np.testing.assert_allclose(c.curve, _dense_curve(cfg, c.plan, mask), rtol=1e-4)
+
+
+def test_the_flown_plan_has_the_smallest_worst_ratio_to_the_rivals_best(
+    small: tuple[Problem, list[Candidate]],
+) -> None:
+    _, cands = small
+    rivals = [c for c in cands if c.label in ("mi", "entropy", "grid")]
+    best = np.min([c.curve for c in rivals], axis=0)
+    for c in cands:
+        if c.exact:  # from the definition, by an explicit loop over the times t > 0
+            assert c.score == pytest.approx(max(c.curve[k] / best[k] for k in range(1, len(best))))
+        else:
+            assert c.score == math.inf  # screened only: never flown
+    assert all(r.score >= 1.0 - 1e-12 for r in rivals)
+    # [planner] horizon = 1 (SMALL's): no receding candidate (it would be greedy MI again)
+    assert not any(c.label.startswith("receding") for c in cands)
+    assert cands[0].score == min(c.score for c in cands) <= min(r.score for r in rivals)
+    assert worst_ratio(best, best) == 1.0
+
+
+def test_splices_follow_their_rival_then_cover_within_the_budget(
+    small: tuple[Problem, list[Candidate]],
+) -> None:
+    prob, cands = small
+    p = prob.platform
+    area = prob.area
+    by_label = {c.label: c for c in cands}
+    splices = [c for c in cands if c.switch is not None]
+    assert splices
+    for c in splices:
+        base = by_label[c.label.split(" to ")[0]].plan
+        s = c.switch
+        assert s is not None
+        before = np.linspace(0.0, s, 23)
+        np.testing.assert_allclose(c.plan.positions(before), base.positions(before), atol=1e-12)
+        assert c.plan.t[-1] <= p.budget_s + 1e-9
+        speed = np.linalg.norm(np.diff(c.plan.path[:, :2], axis=0), axis=1) / np.diff(c.plan.t)
+        assert np.all(speed <= p.speed * (1 + 1e-9))
+        assert np.all(area.contains(c.plan.path[:, :2], region=True))
+        assert not np.array_equal(c.plan.path, base.path)
+
+
+def test_the_rivals_are_the_other_planners_plans() -> None:
+    cfg = SMALL.with_values(planner={"horizon": 3, "candidates": 8}, platform={"budget_s": 3.0})
+    prob = _problem(cfg)
+    cands = HedgePlanner().candidates(prob)
+    chosen = make_planner("horizon").plan(prob)  # the configured planner, planned again
+    np.testing.assert_array_equal(chosen.path, cands[0].plan.path)
+    np.testing.assert_array_equal(chosen.t, cands[0].plan.t)
+    assert chosen.planner == "horizon"
+    by_label = {c.label: c.plan for c in cands}
+    for label, plan in (
+        ("mi", GreedyPlanner("mi").plan(prob)),
+        ("entropy", GreedyPlanner("entropy").plan(prob)),
+        ("grid", GridPlanner().plan(prob)),
+        ("receding MI (H = 3)", HorizonPlanner(3).plan(prob)),
+    ):
+        np.testing.assert_array_equal(by_label[label].path, plan.path)
+        np.testing.assert_array_equal(by_label[label].t, plan.t)
+
+
+def test_a_horizon_below_one_is_refused() -> None:
+    with pytest.raises(ValueError, match="horizon must be >= 1"):
+        HedgePlanner(0)
