@@ -1,6 +1,6 @@
 """Does one planner dominate the others over the whole flight? Paired margins per time.
 
-For a chosen planner ``p`` (the receding-horizon planner in the default use), each static
+For a chosen planner ``p`` (the horizon planner in the default use), each static
 count ``c`` and each evaluation time ``t``, the *best other* planner is the other planner
 with the lowest mean RMSE over the runs at ``(c, t)``, and the margin is the paired
 difference ``d = RMSE_p - RMSE_best_other`` over the runs (they share their fields), with
