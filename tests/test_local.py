@@ -8,10 +8,12 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from fieldsense.config import Config, SolverConfig
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
+from fieldsense.gp.blocks import Block, entries, keys, nearest
 from fieldsense.gp.covariance import CovarianceModel, make_model
 from fieldsense.gp.dense import DensePosterior, footprint_covariance
 from fieldsense.gp.fusion import within
@@ -176,21 +178,53 @@ def test_within_drops_a_reading_that_looks_far_outside() -> None:
     assert len(kept) == 1
 
 
-def test_incremental_map_equals_a_fresh_one() -> None:
-    """Maps along a stream of readings (the scoring path): blocks whose nearest readings are
-    unchanged are kept from the previous map, and every map equals the one a fresh
-    posterior (no kept blocks, the readings in one batch) computes from the same readings."""
+def test_incremental_map_between_exact_and_fresh() -> None:
+    """Maps along a stream of readings (the scoring path): kept blocks grow by the readings
+    that enter their nearest ones (gp.blocks), so each block is conditioned on a superset of
+    the readings a fresh posterior (the readings in one batch) gives it. Theorem (as above):
+    more readings cannot raise a Gaussian variance, so each map's std lies between the exact
+    std (dense oracle) and the fresh map's, and its mean within 5 sqrt(var - var_exact) of
+    the exact mean (known mean); the first map, with nothing kept yet, is the fresh one."""
     model, obs = _points("exponential", 360, 7)
-    post = LocalPosterior.prior(model, LOWER, UPPER, neighbours=32, mean_std=math.inf)
-    kept = 0
+    post = LocalPosterior.prior(model, LOWER, UPPER, neighbours=32, mean=0.3)
+    grown = 0
     for k in range(200, 361, 40):
         post = post.condition(obs[max(0, k - 40) : k] if k > 200 else obs[:k])
-        before = dict(post.cache.blocks)
         got = post.predict(AREA)
-        kept += sum(1 for key, v in post.cache.blocks.items() if before.get(key) is v)
-        fresh = LocalPosterior.prior(model, LOWER, UPPER, neighbours=32, mean_std=math.inf)
+        grown += sum(1 for b in post.cache.blocks.values() if isinstance(b, Block) and b.size > 32)
+        fresh = LocalPosterior.prior(model, LOWER, UPPER, neighbours=32, mean=0.3)
         want = fresh.condition(obs[:k]).predict(AREA)
-        # equal to rounding: the summary's sums run over other batches
-        assert np.max(np.abs(got.mean - want.mean)) < 1e-12
-        assert np.max(np.abs(got.std - want.std)) < 1e-12
-    assert kept > 0  # some blocks were reused, so the comparison covers the kept path
+        exact = DensePosterior(model, 0.3).condition(obs[:k]).predict(AREA)
+        if k == 200:
+            assert np.max(np.abs(got.mean - want.mean)) < 1e-12
+            assert np.max(np.abs(got.std - want.std)) < 1e-12
+        assert np.max(got.std - want.std) < 1e-12
+        assert np.min(got.std - exact.std) > -1e-9
+        gap = np.sqrt(np.maximum(got.std**2 - exact.std**2, 0.0))
+        assert np.all(np.abs(got.mean - exact.mean) <= 5.0 * gap + 1e-9)
+    assert grown > 0  # some blocks were grown rather than computed afresh
+
+
+def test_blocks_rank_and_entries_against_a_sort() -> None:
+    """gp.blocks from the definition: ``nearest`` equals a full sort of every reading's key
+    (ties by index), and a reading enters when fewer than m earlier readings rank at or
+    before it; the running top m equal a full sort of the readings so far."""
+    rng = np.random.default_rng(8)
+    xy = np.round(rng.uniform(0.0, 4.0, (500, 2)), 1)  # rounded: ties in the keys
+    lo, hi = np.array([1.0, 1.5]), np.array([1.4, 1.9])
+    k = keys(lo, hi, xy)
+    want = np.lexsort((np.arange(500), k))[:40]
+    got, gk = nearest(cKDTree(xy), xy, lo, hi, 40)
+    assert np.array_equal(got, want)
+    assert np.array_equal(gk, k[want])
+    top = (
+        k[np.lexsort((np.arange(100), k[:100]))[:40]],
+        np.lexsort((np.arange(100), k[:100]))[:40],
+    )
+    for s in range(100, 500, 37):
+        new = np.arange(s, min(500, s + 37))
+        enter, top = entries(top, k[new], new, 40)
+        for j, i in enumerate(new):
+            assert enter[j] == (np.sum(k[:i] <= k[i]) < 40)
+        upto = np.lexsort((np.arange(new[-1] + 1), k[: new[-1] + 1]))[:40]
+        assert np.array_equal(top[1], upto)

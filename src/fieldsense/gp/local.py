@@ -35,6 +35,7 @@ Vecchia summary exactly (it is a sum of squares). Readings are fused with at lea
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -45,6 +46,7 @@ from scipy.spatial import cKDTree, distance
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
+from fieldsense.gp.blocks import Block, entries, keys, nearest
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     FIX,
@@ -66,52 +68,132 @@ VECCHIA = 32
 TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.tables)
 _VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
 _BLOCK_POINTS = 4096  # most targets per solve (memory: targets x m doubles)
+_CACHE_BYTES = 1 << 30  # most memory for the factors a map cache keeps (estimated up front)
+_TREE_TAIL = 1024  # readings after the Vecchia search tree before it is built again
 LOCAL_FLOOR = 0.1
 """The local solver's noise floor relative to the tables' tolerance (times the sill): below
 it the tables' error, not the readings, would shape the blocks' factors."""
 LOCAL_FIX = "raise [solver] neighbours, set [solver] method = 'dense' (exact), or " + FIX
 """What a refusal of the local solver's answer suggests changing."""
+_WHAT = ("local solver", LOCAL_FIX)
 
 
 @dataclass(frozen=True)
 class _Set:
-    """Functionals: footprints, their centres ``(n, 2)`` and shape ids ``(n,)``."""
+    """Functionals: centres ``(n, 2)``, shape ids ``(n,)`` and their footprints (built when
+    first needed: only pairs without a table read them)."""
 
-    footprint: Footprint
     centres: Array
     shapes: Index
+    make: Callable[[], Footprint]
 
     def __len__(self) -> int:
         return int(self.centres.shape[0])
 
+    @cached_property
+    def footprint(self) -> Footprint:
+        return self.make()
+
+    def take(self, rows: Index) -> _Set:
+        return _Set(self.centres[rows], self.shapes[rows], lambda: self.footprint[rows])
+
     @classmethod
     def points(cls, xy: Array) -> _Set:
-        fp = Footprint(xy[:, None, :], np.ones((xy.shape[0], 1)))
-        return cls(fp, xy, np.full(xy.shape[0], POINT, dtype=np.int64))
+        shapes = np.full(xy.shape[0], POINT, dtype=np.int64)
+        return cls(xy, shapes, lambda: Footprint(xy[:, None, :], np.ones((xy.shape[0], 1))))
+
+
+class _Store:
+    """The readings of one lineage of posteriors in growing arrays (centres, shape ids, noise
+    variances, values) and a search tree over a prefix, so conditioning on a few more
+    readings does not copy all of them. Appended in place only by the posterior whose
+    ``parts`` it holds (the newest); any other gets a copy."""
+
+    def __init__(self) -> None:
+        self.parts: tuple[tuple[Readings, Index], ...] = ()
+        self.n = 0
+        self.centres, self.noise = np.zeros((0, 2)), np.zeros(0)
+        self.shapes = np.zeros(0, dtype=np.int64)
+        self.values: Array | None = np.zeros(0)
+        self.tree: tuple[int, cKDTree] | None = None
+
+    def extended(
+        self, parts: tuple[tuple[Readings, Index], ...], new: Readings, sid: Index
+    ) -> _Store:
+        """The store of ``parts`` plus ``(new, sid)``: this one if it holds ``parts``."""
+        store = self
+        if self.parts is not parts:
+            store = _Store()
+            for r, s in parts:
+                store = store.extended(store.parts, r, s)
+        n, k = store.n, len(new)
+        if n + k > len(store.noise):
+            cap = max(n + k, 2 * len(store.noise), 1024)
+            store._grow(cap)
+        store.centres[n : n + k] = new.footprint.centres()
+        store.shapes[n : n + k], store.noise[n : n + k] = sid, new.noise_var
+        if store.values is not None and new.values is not None:
+            store.values[n : n + k] = new.values
+        else:
+            store.values = None
+        store.parts, store.n = (*parts, (new, sid)), n + k
+        return store
+
+    def reclassify(self, tables: Tables) -> None:
+        """Shape ids for the readings stored as irregular whose shape has since a table."""
+        odd = np.flatnonzero(self.shapes[: self.n] == IRREGULAR)
+        if odd.size:
+            fp = Footprint.concat([r.footprint for r, _ in self.parts])[odd]
+            self.shapes[odd] = tables.classify(fp, register=False)
+
+    def _grow(self, cap: int) -> None:
+        n = self.n
+        for name in ("centres", "noise", "shapes", "values"):
+            a = getattr(self, name)
+            if a is not None:
+                b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype)
+                b[:n] = a[:n]
+                setattr(self, name, b)
+
+    def earlier_tree(self, s: int) -> tuple[int, cKDTree | None]:
+        """A tree over readings ``0..t-1`` for some ``t <= s`` with ``s - t <= _TREE_TAIL``."""
+        if s == 0:
+            return 0, None
+        if self.tree is None or self.tree[0] > s or s - self.tree[0] > _TREE_TAIL:
+            self.tree = (s, cKDTree(self.centres[:s]))
+        return self.tree
 
 
 @dataclass
 class _MapCache:
-    """Grid blocks' terms of the posteriors of one lineage (each conditioned on more readings
-    than the last), shared between them: a block whose nearest readings are unchanged keeps
-    its terms, so a map along a flight recomputes only the blocks near the new readings.
+    """Grid blocks of the posteriors of one lineage (each conditioned on more readings than
+    the last), shared between them, so a map along a flight recomputes only what the new
+    readings change: a :class:`~fieldsense.gp.blocks.Block` per block (its factor grown by
+    the readings that enter it) when they fit in :data:`_CACHE_BYTES`, else the block's
+    nearest readings and terms (kept while those readings are unchanged).
 
     Valid for a posterior whose ``parts`` extend ``parts`` (the same readings objects, so
-    the same indices name the same readings) on the same grid and block layout.
+    the same indices name the same readings) on the same grid and block layout; ``n``
+    readings made the last map, whose terms are ``out``.
     """
 
     parts: tuple[tuple[Readings, Index], ...] = ()
     layout: tuple[object, ...] = ()
-    blocks: dict[bytes, tuple[Index, Array]] = field(default_factory=dict)
+    blocks: dict[bytes, Block | tuple[Index, Array]] = field(default_factory=dict)
+    n: int = 0
+    out: Array | None = None
 
-    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> None:
-        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop."""
+    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
+        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
+        true if the cached map is this one (no reading since)."""
         prefix = len(parts) >= len(self.parts) and all(
             a is b for a, b in zip(self.parts, parts, strict=False)
         )
         if not prefix or layout != self.layout:
-            self.blocks = {}
+            self.blocks, self.n, self.out = {}, 0, None
+        same = prefix and layout == self.layout and len(parts) == len(self.parts)
         self.parts, self.layout = parts, layout
+        return same and self.out is not None
 
 
 @dataclass(frozen=True)
@@ -130,6 +212,7 @@ class LocalPosterior(Posterior):
     summary: Summary = field(default_factory=Summary)
     parts: tuple[tuple[Readings, Index], ...] = ()
     cache: _MapCache = field(default_factory=lambda: _MapCache(), compare=False, repr=False)
+    store: _Store = field(default_factory=lambda: _Store(), compare=False, repr=False)
 
     @classmethod
     def prior(
@@ -173,9 +256,12 @@ class LocalPosterior(Posterior):
     def condition(self, readings: Readings) -> LocalPosterior:
         if len(readings) == 0:
             return self
+        known = len(self.tables.shapes)
         shapes = self.tables.classify(readings.footprint)
-        parts = (*self.parts, (readings, shapes))
-        post = replace(self, parts=parts)
+        store = self.store.extended(self.parts, readings, shapes)
+        if len(self.tables.shapes) > known:  # a shape counted over batches got its table
+            store.reclassify(self.tables)
+        post = replace(self, parts=store.parts, store=store)
         if len(self) <= self.neighbours:  # exact summary so far (or none): start afresh
             return post._with_summary(0, Summary())
         return post._with_summary(len(self), self.summary)
@@ -183,17 +269,19 @@ class LocalPosterior(Posterior):
     @cached_property
     def _all(self) -> tuple[_Set, Array, Array | None]:
         """All readings as one set, their noise variances (with the nugget) and residuals."""
-        fp = Footprint.concat([r.footprint for r, _ in self.parts])
-        shapes = np.concatenate([s for _, s in self.parts] + [np.zeros(0, dtype=np.int64)])
-        noise = np.concatenate([r.noise_var for r, _ in self.parts] + [np.zeros(0)])
-        have = bool(self.parts) and all(r.values is not None for r, _ in self.parts)
-        u = (
-            np.concatenate([r.values for r, _ in self.parts if r.values is not None]) - self.mean
-            if have
-            else None
-        )
-        r = effective_noise(noise, self.model.nugget, self.noise_floor())
-        return _Set(fp, fp.centres(), shapes), r, u
+        st, parts = self.store, self.parts
+        if st.parts is not parts:  # a store another posterior extended: copy (rare)
+            st = _Store()
+            for rd, sid in parts:
+                st = st.extended(st.parts, rd, sid)
+        n = st.n
+
+        def footprints() -> Footprint:
+            return Footprint.concat([r.footprint for r, _ in parts])
+
+        r = effective_noise(st.noise[:n], self.model.nugget, self.noise_floor())
+        u = st.values[:n] - self.mean if st.values is not None and n else None
+        return _Set(st.centres[:n], st.shapes[:n], footprints), r, u
 
     def _with_summary(self, start: int, summary: Summary) -> LocalPosterior:
         """The Vecchia summary extended by readings ``start:``, in batches."""
@@ -207,7 +295,7 @@ class LocalPosterior(Posterior):
             return replace(self, summary=summary)
         for s in range(start, n, _VECCHIA_CHUNK):
             idx = np.arange(s, min(n, s + _VECCHIA_CHUNK))
-            nb = _earlier(obs.centres, idx, n)
+            nb = _earlier(obs.centres, idx, n, self.store.earlier_tree(s))
             summary = _vecchia(self, obs, r, u, idx, nb, summary)
         return replace(self, summary=summary)
 
@@ -269,36 +357,129 @@ class LocalPosterior(Posterior):
         if not self.summary.has_values:
             u = None
         m = min(self.neighbours, n)
-        out = np.empty((3, len(t)))
-        lo, hi = obs.centres.min(axis=0), obs.centres.max(axis=0)
-        dens = n / max(float(np.prod(np.maximum(hi - lo, 1e-9))), 1e-18)
-        side = 0.5 * math.sqrt(m / (math.pi * dens)) if m < n else math.inf
-        if m < n:  # a power of two (m): the layout stays put while the readings grow
-            side = 2.0 ** math.floor(math.log2(side))
-        cache = self.cache if grid is not None and m < n else None
-        if cache is not None:
-            cache.start(self.parts, (grid, side, u is None))
         if m == n:
-            out[:] = self._solve(obs, r, u, np.arange(n), t, prior_var)
-        else:
-            tree = cKDTree(obs.centres)
-            keys = np.floor(t.centres / side).astype(np.int64)
-            _, block = np.unique(keys, axis=0, return_inverse=True)
-            block = block.reshape(-1)
-            order = np.argsort(block, kind="stable")
-            bounds = np.flatnonzero(np.diff(block[order])) + 1
-            for members in np.split(order, bounds):
-                nb = _nearest(tree, obs.centres, t.centres[members], m)
-                key = keys[members[0]].tobytes()
-                kept = cache.blocks.get(key) if cache is not None else None
-                if kept is not None and np.array_equal(kept[0], nb):
-                    out[:, members] = kept[1]
-                    continue
-                sub = _Set(t.footprint[members], t.centres[members], t.shapes[members])
-                out[:, members] = self._solve(obs, r, u, nb, sub, prior_var[members])
-                if cache is not None:
-                    cache.blocks[key] = (nb, out[:, members])
+            out = self._solve(obs, r, u, np.arange(n), t, prior_var)
+            return out[0], out[1], out[2]
+        side = self._side(t, grid)
+        key = np.floor(t.centres / side).astype(np.int64)
+        _, block = np.unique(key, axis=0, return_inverse=True)
+        order = np.argsort(block.reshape(-1), kind="stable")
+        groups = np.split(order, np.flatnonzero(np.diff(block.reshape(-1)[order])) + 1)
+        cache = self.cache if grid is not None else None
+        keep = False
+        if cache is not None:
+            if cache.start(self.parts, (grid, side, u is None, self.mean, m)):
+                assert cache.out is not None
+                return cache.out[0], cache.out[1], cache.out[2]
+            big = max(len(g) for g in groups)
+            keep = len(groups) * _block_bytes(m, big) <= _CACHE_BYTES
+        out = np.empty((3, len(t)))
+        tree: cKDTree | None = None
+        for members in groups:
+            sub, pv = t.take(members), prior_var[members]
+            lo, hi = sub.centres.min(axis=0), sub.centres.max(axis=0)
+            name = key[members[0]].tobytes()
+            kept = cache.blocks.get(name) if cache is not None else None
+            if isinstance(kept, Block) and cache is not None:
+                kept = cache.blocks[name] = self._advance(kept, cache.n, m, sub, pv, lo, hi)
+                out[:, members] = kept.terms
+                continue
+            tree = tree if tree is not None else cKDTree(obs.centres)
+            nb, nk = nearest(tree, obs.centres, lo, hi, m)
+            if cache is not None and keep:
+                blk = cache.blocks[name] = self._build(nb, (nk, nb), sub, pv)
+                out[:, members] = blk.terms
+                continue
+            nb = np.sort(nb)
+            if isinstance(kept, tuple) and np.array_equal(kept[0], nb):
+                out[:, members] = kept[1]
+                continue
+            out[:, members] = self._solve(obs, r, u, nb, sub, pv)
+            if cache is not None:
+                cache.blocks[name] = (nb, out[:, members])
+        if cache is not None:
+            cache.n, cache.out = n, out
         return out[0], out[1], out[2]
+
+    def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:
+        """Block side (m): ``b x b`` cells, ``b`` the largest power of two up to
+        ``sqrt(m / 3)``, at which a block's factor (``m^3 / 3`` flops) costs what its cells'
+        own solves do (``m^2`` each), and at most such that the block's half-diagonal is half
+        the kernel's range; for points other than a grid, their spacing stands for the cell."""
+        b = 2.0 ** math.floor(math.log2(max(math.sqrt(self.neighbours / 3.0), 1.0)))
+        if grid is not None:
+            cell = float(grid[1])  # type: ignore[arg-type]
+        elif len(t) < 2:
+            return math.inf
+        else:
+            ext = t.centres.max(axis=0) - t.centres.min(axis=0)
+            cell = max(math.sqrt(float(np.prod(ext)) / len(t)), float(np.max(ext)) / len(t))
+            if cell <= 0:
+                return math.inf
+        fit = self.model.range / math.sqrt(2.0) / cell
+        return cell * (min(b, 2.0 ** math.floor(math.log2(fit))) if fit >= 1 else 1.0)
+
+    def _build(self, nb: Index, top: tuple[Array, Index], t: _Set, prior_var: Array) -> Block:
+        """A kept block conditioned on readings ``nb``, checked (see :meth:`_solve`)."""
+        obs, r, u = self._uses_values()
+        c = self._cov(obs, nb[:, None], obs, nb[None, :])
+        c[np.diag_indices_from(c)] += r[nb]
+        kx = self._cov(obs, nb[:, None], t, np.arange(len(t))[None, :])
+        blk = Block.build(nb, c, kx, r[nb], None if u is None else u[nb], prior_var, top, _WHAT)
+        return self._checked(blk)
+
+    def _advance(
+        self, blk: Block, since: int, m: int, t: _Set, prior_var: Array, lo: Array, hi: Array
+    ) -> Block:
+        """``blk`` given readings ``since:`` too: those that enter it are appended to its
+        factor, or it is refreshed to its ``m`` nearest (module ``gp.blocks``)."""
+        obs, r, u = self._uses_values()
+        new = np.arange(since, len(obs))
+        if new.size == 0:
+            return blk
+        enter, blk.top = entries(blk.top, keys(lo, hi, obs.centres[new]), new, m)
+        add = new[enter]
+        if add.size == 0:
+            return blk
+        cells = np.arange(len(t))[None, :]
+        if blk.size + add.size < blk.base + m // 2:
+            b = self._cov(obs, blk.idx[:, None], obs, add[None, :])
+            d = self._cov(obs, add[:, None], obs, add[None, :])
+            d[np.diag_indices_from(d)] += r[add]
+            kx = self._cov(obs, add[:, None], t, cells)
+            blk.grow(add, b, d, kx, r[add], None if u is None else u[add], _WHAT)
+            return self._checked(blk)
+        top = blk.top[1]  # refresh: the m nearest, of which those kept have covariances
+        sorter = np.argsort(blk.idx)
+        at = np.searchsorted(blk.idx, top, sorter=sorter)
+        old = at < blk.size
+        old[old] = blk.idx[sorter[at[old]]] == top[old]
+        pos = sorter[at[old]]
+        fresh = top[~old]
+        c = np.empty((len(top), len(top)))
+        c[np.ix_(old, old)] = blk.covariance(pos)
+        row = self._cov(obs, fresh[:, None], obs, top[None, :])
+        row[np.arange(len(fresh)), np.flatnonzero(~old)] += r[fresh]
+        c[~old, :], c[:, ~old] = row, row.T
+        kx = np.empty((len(top), len(t)))
+        kx[old], kx[~old] = blk.k[pos], self._cov(obs, fresh[:, None], t, cells)
+        uu = None if u is None else u[top]
+        blk = Block.build(top, c, kx, r[top], uu, prior_var, blk.top, _WHAT)
+        return self._checked(blk)
+
+    def _uses_values(self) -> tuple[_Set, Array, Array | None]:
+        obs, r, u = self._all
+        return obs, r, u if self.summary.has_values else None
+
+    def _checked(self, blk: Block) -> Block:
+        """``blk`` once its terms pass the bounds in its own ``C^-1`` inner product."""
+        s = blk.size
+        zu, z1 = blk.zu[:s], blk.z1[:s]
+        uu = float(zu @ zu) if np.all(np.isfinite(zu)) else math.nan
+        slack = max(self.tables.tol, 1e-6)
+        t = blk.terms
+        check_terms(t[0], t[1], t[2], self.model.sill, uu, float(z1 @ z1), LOCAL_FIX, slack)
+        return blk
 
     def _prior_variance(self, t: _Set) -> Array:
         idx = np.arange(len(t))
@@ -307,7 +488,7 @@ class LocalPosterior(Posterior):
     # -- the interface -------------------------------------------------------------------------
     def _target(self, fp: Footprint) -> _Set:
         shapes = self.tables.classify(fp)
-        return _Set(fp, fp.centres(), shapes)
+        return _Set(fp.centres(), shapes, lambda: fp)
 
     def variance(self, a: Footprint) -> Array:
         t = self._target(a)
@@ -322,7 +503,9 @@ class LocalPosterior(Posterior):
             return prior
         obs, r, _ = self._all
         both = np.concatenate([ta.centres, tb.centres])
-        nb = _nearest(cKDTree(obs.centres), obs.centres, both, min(n, 4 * self.neighbours))
+        lo, hi = both.min(axis=0), both.max(axis=0)
+        m = min(n, 4 * self.neighbours)
+        nb = np.sort(nearest(cKDTree(obs.centres), obs.centres, lo, hi, m)[0])
         c = self._cov(obs, nb[:, None], obs, nb[None, :])
         c[np.diag_indices_from(c)] += r[nb]
         chol = cholesky(c, r[nb], "local solver", LOCAL_FIX)
@@ -357,16 +540,26 @@ class LocalPosterior(Posterior):
         )
 
 
-def _earlier(centres: Array, idx: Index, n: int) -> Index:
+def _earlier(
+    centres: Array, idx: Index, n: int, tree: tuple[int, cKDTree | None] = (0, None)
+) -> Index:
     """``(len(idx), VECCHIA)`` the nearest readings before each of the consecutive readings
-    ``idx`` (nearest first; ``n`` marks none), whatever the batches the readings came in."""
+    ``idx`` (nearest first; ``n`` marks none), whatever the batches the readings came in;
+    ``tree`` searches readings ``0..t-1`` (``t`` at most ``idx[0]``), the rest are compared
+    directly."""
     s = int(idx[0])
-    d = distance.cdist(centres[idx], centres[idx])
-    d[np.triu_indices_from(d)] = np.inf  # within the chunk: only earlier readings
-    cand, dist = idx[None, :] + np.zeros((len(idx), 1), dtype=np.int64), d
-    if s:
-        k = min(s, VECCHIA)
-        dp, ip = cKDTree(centres[:s]).query(centres[idx], k=k)
+    t, search = tree if tree[1] is not None and tree[0] <= s else (0, None)
+    d = distance.cdist(centres[idx], centres[t : idx[-1] + 1])
+    d[:, s - t :][np.triu_indices(len(idx))] = np.inf  # within the chunk: only earlier readings
+    cand = np.broadcast_to(np.arange(t, idx[-1] + 1), d.shape)
+    if d.shape[1] > VECCHIA:  # the VECCHIA nearest of these (ties at the cut: either)
+        sel = np.argpartition(d, VECCHIA - 1, axis=1)[:, :VECCHIA]
+        cand, d = np.take_along_axis(cand, sel, axis=1), np.take_along_axis(d, sel, axis=1)
+    dist = d
+    if t:
+        assert search is not None
+        k = min(t, VECCHIA)
+        dp, ip = search.query(centres[idx], k=k)
         dp, ip = np.asarray(dp).reshape(len(idx), k), np.asarray(ip).reshape(len(idx), k)
         cand, dist = np.concatenate([ip, cand], axis=1), np.concatenate([dp, dist], axis=1)
     order = np.lexsort((cand, dist), axis=1)[:, :VECCHIA]
@@ -377,16 +570,10 @@ def _earlier(centres: Array, idx: Index, n: int) -> Index:
     return out.astype(np.int64)
 
 
-def _nearest(tree: cKDTree, centres: Array, targets: Array, m: int) -> Index:
-    """The ``m`` readings nearest to the box around ``targets``, sorted by index."""
-    lo, hi = targets.min(axis=0), targets.max(axis=0)
-    mid, half = (lo + hi) / 2, (hi - lo) / 2
-    k = min(len(centres), 2 * m)
-    _, cand = tree.query(mid, k=k)
-    cand = np.atleast_1d(np.asarray(cand))
-    gap = np.maximum(np.abs(centres[cand] - mid) - half, 0.0)
-    dist = np.sum(gap * gap, axis=1)
-    return np.sort(cand[np.argsort(dist, kind="stable")[:m]]).astype(np.int64)
+def _block_bytes(m: int, cells: int) -> int:
+    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``)."""
+    cap = 3 * m // 2 + max(16, 3 * m // 4)
+    return 8 * (cap * cap + 2 * cap * cells)
 
 
 def _vecchia(

@@ -37,6 +37,7 @@ IRREGULAR = -1
 POINT = 0
 MIN_COUNT = 32  # readings of one shape before it is worth a table
 MAX_SHAPES = 8
+_SEEN = 4096  # most unregistered shapes counted (rare shapes: tilted readings)
 _QUANTUM = 1e-7  # m: node offsets equal to this are the same shape
 _DIRECTIONS = 4
 _CHECKS = 400
@@ -61,8 +62,10 @@ class Tables:
     """Registry of shapes and their covariance tables over distances up to ``d_max`` (m).
 
     Shared by every posterior derived from one prior (shapes are only ever appended, so the
-    ids stored with readings stay valid). ``error`` is the largest measured table error in
-    units of the sill; pairs whose error would exceed ``tol`` are in ``exact``.
+    ids stored with readings stay valid). A shape gets an id once :data:`MIN_COUNT` readings
+    of it have been classified, in any number of batches (``seen`` counts them). ``error``
+    is the largest measured table error in units of the sill; pairs whose error would exceed
+    ``tol`` are in ``exact``.
     """
 
     model: CovarianceModel
@@ -73,14 +76,16 @@ class Tables:
     tables: dict[tuple[int, int], tuple[Array, Array]] = field(default_factory=dict)
     exact: set[tuple[int, int]] = field(default_factory=set)
     error: float = 0.0
+    seen: dict[bytes, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.shapes:
             self.shapes.append(Shape(np.zeros((1, 2)), np.ones(1)))
             self.keys[_key(np.zeros((1, 2)), np.ones((1, 1)))[0].tobytes()] = POINT
 
-    def classify(self, fp: Footprint) -> NDArray[np.int64]:
-        """Shape id ``(n,)`` of each reading; common new shapes are registered."""
+    def classify(self, fp: Footprint, register: bool = True) -> NDArray[np.int64]:
+        """Shape id ``(n,)`` of each reading; common new shapes are registered (unless not
+        ``register``: then shapes are only looked up)."""
         n = len(fp)
         if n == 0:
             return np.zeros(0, dtype=np.int64)
@@ -96,7 +101,10 @@ class Tables:
         for u in np.argsort(-counts, kind="stable"):
             k = uniq[u].tobytes()
             sid = self.keys.get(k)
-            if sid is None and counts[u] >= MIN_COUNT and len(self.shapes) <= MAX_SHAPES:
+            room = register and len(self.shapes) <= MAX_SHAPES
+            if sid is None and room and (k in self.seen or len(self.seen) < _SEEN):
+                self.seen[k] = self.seen.get(k, 0) + int(counts[u])  # in any batches so far
+            if sid is None and room and self.seen.get(k, 0) >= MIN_COUNT:
                 keep = w[first[u]] > 0
                 self.shapes.append(Shape(off[first[u]][keep], w[first[u]][keep]))
                 sid = self.keys[k] = len(self.shapes) - 1

@@ -1,0 +1,222 @@
+"""Blocks of the nearest-neighbour solver: which readings a block sees, and its factor kept.
+
+A block is a square of targets (grid cells) conditioned exactly on a set ``S`` of readings
+(:mod:`fieldsense.gp.local`). Readings are ranked for a block ``[lo, hi]`` by :func:`keys`:
+outside the box by the squared gap to it, inside by the squared distance to its centre
+(less the squared half-diagonal, so every reading inside comes first); ties by index. A
+block's *nearest* readings are the ``m`` first in that order.
+
+Along a flight (posteriors each conditioned on more readings than the last) a
+:class:`Block` keeps its Cholesky factor and grows it instead of starting again:
+
+* reading ``i`` *enters* the block when it is among the ``m`` nearest of readings
+  ``0..i``; entering readings are appended to ``S`` (new rows of the factor, ``O(s^2)``
+  each, instead of ``O(s^3)`` for a new factor);
+* so ``S`` always contains the block's ``m`` nearest readings (a reading among them now was
+  among them when it arrived, or at the last refresh), and conditioning on a superset can
+  only lower the variance towards the exact one: the std is at most that of the ``m``
+  nearest alone and never below the exact std, and the bounds of ``docs/solver.md`` hold;
+* when ``S`` has grown by ``m / 2`` readings it is *refreshed* to the ``m`` nearest, a
+  subset of ``S`` whose covariances are kept, so no covariance is computed twice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+from scipy.spatial import cKDTree
+
+from fieldsense._typing import Array
+from fieldsense.gp.numerics import cholesky
+
+Index = NDArray[np.int64]
+Pairs = Callable[[Index, Index], Array]
+"""``cov(ia, ib)``: the ``(len(ia), len(ib))`` prior covariances of readings with readings."""
+Cross = Callable[[Index], Array]
+"""``cross(ia)``: the ``(len(ia), cells)`` prior covariances of readings with the block."""
+
+
+def keys(lo: Array, hi: Array, centres: Array) -> Array:
+    """Rank of readings at ``centres (n, 2)`` for the box ``[lo, hi]`` (m^2, lower first)."""
+    gx = np.maximum(np.maximum(lo[0] - centres[:, 0], centres[:, 0] - hi[0]), 0.0)
+    gy = np.maximum(np.maximum(lo[1] - centres[:, 1], centres[:, 1] - hi[1]), 0.0)
+    out = gx * gx + gy * gy
+    inside = out == 0.0
+    if np.any(inside):
+        mx, my = (lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2
+        h2 = ((hi[0] - lo[0]) / 2) ** 2 + ((hi[1] - lo[1]) / 2) ** 2
+        dx, dy = centres[inside, 0] - mx, centres[inside, 1] - my
+        out[inside] = dx * dx + dy * dy - h2
+    return np.asarray(out, dtype=np.float64)
+
+
+def nearest(tree: cKDTree, centres: Array, lo: Array, hi: Array, m: int) -> tuple[Index, Array]:
+    """The ``m`` readings first in the order of :func:`keys` and their keys, in that order
+    (exactly: candidates by distance to the centre are widened until none left out can
+    rank before the ``m``-th)."""
+    n = len(centres)
+    mid, h = (lo + hi) / 2, float(np.linalg.norm((hi - lo) / 2))
+    k = min(n, 2 * m)
+    while True:
+        dist, cand = tree.query(mid, k=k)
+        cand = np.atleast_1d(np.asarray(cand, dtype=np.int64))
+        kc = keys(lo, hi, centres[cand])
+        order = np.lexsort((cand, kc))[:m]
+        if k == n:
+            break
+        r = float(np.atleast_1d(dist)[-1])  # every reading left out is at least this far
+        bound = (r - h) ** 2 if r >= h else r * r - h * h
+        if kc[order[-1]] < bound:
+            break
+        k = min(n, 2 * k)
+    return cand[order], kc[order]
+
+
+def entries(
+    top: tuple[Array, Index], k_new: Array, i_new: Index, m: int
+) -> tuple[NDArray[np.bool_], tuple[Array, Index]]:
+    """Which of the consecutive new readings ``i_new`` (keys ``k_new``) enter a block whose
+    ``m`` nearest so far are ``top`` (keys ascending, indices), and the new ``top``."""
+    tk, ti = top
+    enter = np.zeros(len(i_new), dtype=bool)
+    cand = np.flatnonzero(k_new < tk[-1])  # only these can rank among the m first
+    if cand.size == 0:
+        return enter, top
+    kc = k_new[cand]
+    before = np.searchsorted(tk, kc, side="right")
+    among = np.sum(np.tri(cand.size, k=-1, dtype=bool) & (kc[None, :] <= kc[:, None]), axis=1)
+    enter[cand] = before + among < m
+    allk, alli = np.concatenate([tk, kc]), np.concatenate([ti, i_new[cand]])
+    order = np.lexsort((alli, allk))[:m]
+    return enter, (allk[order], alli[order])
+
+
+@dataclass
+class Block:
+    """One block's readings ``idx`` and factor: the lower triangle of ``fac`` is ``L`` (``C =
+    L L'``, noise included), its strict upper triangle ``C`` itself (diagonal ``cdiag``);
+    rows of the cross covariances ``k`` and of ``w = L^-1 k``; ``zu = L^-1 u``, ``z1 = L^-1 1``;
+    ``terms`` the three rows of Eqs. 4-5 at the block's cells; ``top`` its ``m`` nearest."""
+
+    idx: Index
+    fac: Array
+    cdiag: Array
+    k: Array
+    w: Array
+    zu: Array
+    z1: Array
+    terms: Array
+    top: tuple[Array, Index]
+    base: int
+
+    @property
+    def size(self) -> int:
+        return len(self.idx)
+
+    def nbytes(self) -> int:
+        return int(self.fac.nbytes + self.k.nbytes + self.w.nbytes)
+
+    @classmethod
+    def build(
+        cls,
+        idx: Index,
+        c: Array,
+        kx: Array,
+        r: Array,
+        u: Array | None,
+        prior_var: Array,
+        top: tuple[Array, Index],
+        what: tuple[str, str],
+    ) -> Block:
+        """From the covariance ``c`` of readings ``idx`` (noise included) and ``kx`` with the
+        cells; ``r`` their noise variances (pivots' floor), ``u`` residuals."""
+        s, cells = len(idx), kx.shape[1]
+        cap = s + max(16, s // 2)
+        fac, k, w = np.zeros((cap, cap)), np.zeros((cap, cells)), np.zeros((cap, cells))
+        chol = cholesky(c, r, *what)
+        iu = np.triu_indices(s, 1)
+        fac[:s, :s] = chol
+        fac[iu] = c[iu]
+        cdiag = np.zeros(cap)
+        cdiag[:s] = np.diag(c)
+        k[:s] = kx
+        w[:s] = linalg.solve_triangular(chol, kx, lower=True, check_finite=False)
+        zu, z1 = np.zeros(cap), np.zeros(cap)
+        z1[:s] = linalg.solve_triangular(chol, np.ones(s), lower=True, check_finite=False)
+        zu[:s] = (
+            linalg.solve_triangular(chol, u, lower=True, check_finite=False)
+            if u is not None
+            else np.nan
+        )
+        terms = np.empty((3, cells))
+        terms[0], terms[1] = zu[:s] @ w[:s], z1[:s] @ w[:s]
+        terms[2] = prior_var - np.einsum("ij,ij->j", w[:s], w[:s])
+        return cls(idx, fac, cdiag, k, w, zu, z1, terms, top, s)
+
+    def grow(
+        self,
+        new: Index,
+        b: Array,
+        d: Array,
+        kx: Array,
+        r: Array,
+        u: Array | None,
+        what: tuple[str, str],
+    ) -> None:
+        """Append readings ``new``: ``b`` their covariances with ``idx``, ``d`` among them
+        (noise included), ``kx`` with the cells; ``r``, ``u`` as in :meth:`build`."""
+        s, q = self.size, len(new)
+        if s + q > self.fac.shape[0]:
+            self._reserve(s + q + max(16, (s + q) // 2))
+        chol = self.fac[:s, :s]
+        l21 = linalg.solve_triangular(chol, b, lower=True, check_finite=False).T
+        l22 = cholesky(d - l21 @ l21.T, r, *what)
+        f = self.fac
+        f[s : s + q, :s], f[s : s + q, s : s + q] = l21, l22
+        f[:s, s : s + q] = b
+        iu = np.triu_indices(q, 1)
+        f[s + iu[0], s + iu[1]] = d[iu]
+        self.cdiag[s : s + q] = np.diag(d)
+        self.k[s : s + q] = kx
+        wn = linalg.solve_triangular(l22, kx - l21 @ self.w[:s], lower=True, check_finite=False)
+        self.w[s : s + q] = wn
+        z1 = linalg.solve_triangular(l22, 1.0 - l21 @ self.z1[:s], lower=True, check_finite=False)
+        zu = (
+            linalg.solve_triangular(l22, u - l21 @ self.zu[:s], lower=True, check_finite=False)
+            if u is not None
+            else np.full(q, np.nan)
+        )
+        self.z1[s : s + q], self.zu[s : s + q] = z1, zu
+        self.terms[0] += zu @ wn
+        self.terms[1] += z1 @ wn
+        self.terms[2] -= np.einsum("ij,ij->j", wn, wn)
+        self.idx = np.concatenate([self.idx, new])
+
+    def covariance(self, keep: Index) -> Array:
+        """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
+        s = self.size
+        up = np.triu(self.fac[:s, :s], 1)
+        c = up + up.T
+        c[np.diag_indices(s)] = self.cdiag[:s]
+        return c[np.ix_(keep, keep)]
+
+    def _reserve(self, cap: int) -> None:
+        s, cells = self.size, self.k.shape[1]
+        fac = np.zeros((cap, cap))
+        fac[:s, :s] = self.fac[:s, :s]
+        self.fac = fac
+        for name in ("k", "w"):
+            a = np.zeros((cap, cells))
+            a[:s] = getattr(self, name)[:s]
+            setattr(self, name, a)
+        for name in ("cdiag", "zu", "z1"):
+            v = np.zeros(cap)
+            v[:s] = getattr(self, name)[:s]
+            setattr(self, name, v)
+
+
+__all__ = ["Block", "entries", "keys", "nearest"]
