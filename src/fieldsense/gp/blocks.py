@@ -41,17 +41,16 @@ Cross = Callable[[Index], Array]
 
 
 def keys(lo: Array, hi: Array, centres: Array) -> Array:
-    """Rank of readings at ``centres (n, 2)`` for the box ``[lo, hi]`` (m^2, lower first)."""
-    gx = np.maximum(np.maximum(lo[0] - centres[:, 0], centres[:, 0] - hi[0]), 0.0)
-    gy = np.maximum(np.maximum(lo[1] - centres[:, 1], centres[:, 1] - hi[1]), 0.0)
+    """Rank of readings at ``centres (..., 2)`` for the boxes ``[lo, hi]`` (``(..., 2)``,
+    broadcast against them), m^2, lower first."""
+    x, y = centres[..., 0], centres[..., 1]
+    gx = np.maximum(np.maximum(lo[..., 0] - x, x - hi[..., 0]), 0.0)
+    gy = np.maximum(np.maximum(lo[..., 1] - y, y - hi[..., 1]), 0.0)
     out = gx * gx + gy * gy
-    inside = out == 0.0
-    if np.any(inside):
-        mx, my = (lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2
-        h2 = ((hi[0] - lo[0]) / 2) ** 2 + ((hi[1] - lo[1]) / 2) ** 2
-        dx, dy = centres[inside, 0] - mx, centres[inside, 1] - my
-        out[inside] = dx * dx + dy * dy - h2
-    return np.asarray(out, dtype=np.float64)
+    dx, dy = x - (lo[..., 0] + hi[..., 0]) / 2, y - (lo[..., 1] + hi[..., 1]) / 2
+    hx, hy = (hi[..., 0] - lo[..., 0]) / 2, (hi[..., 1] - lo[..., 1]) / 2
+    inner = dx * dx + dy * dy - (hx * hx + hy * hy)
+    return np.asarray(np.where(out == 0.0, inner, out), dtype=np.float64)
 
 
 def nearest(tree: cKDTree, centres: Array, lo: Array, hi: Array, m: int) -> tuple[Index, Array]:

@@ -1,14 +1,20 @@
 """The nearest-neighbour solver: any kernel, any number of readings (local kriging in blocks).
 
-The grid (or any set of points) is cut into square blocks; each block is conditioned on the
-``m`` readings nearest to it (``m = neighbours``, by centre distance to the block), and its
-cells get the exact Eqs. 4-5 *given those readings*:
+The grid (or any set of points) is cut into square blocks of ``b x b`` cells (``b`` from
+the cost model: a block's factor, ``m^3 / 3`` flops, costs what its cells' own solves do,
+``m^2`` each, when it has about ``m / 3`` cells; at most half the kernel's range from the
+block's centre to its corners), whatever the readings' spread. Each block is conditioned on
+the ``m`` readings nearest to it (``m = neighbours``; the order of
+:func:`fieldsense.gp.blocks.keys`), and its cells get the exact Eqs. 4-5 *given those
+readings*:
 
     k_b' C_NN^-1 u_N,   k_b' C_NN^-1 1,   K(0) - k_b' C_NN^-1 k_b.
 
 Covariances come from :class:`~fieldsense.gp.tables.Tables` (footprint shapes tabulated
 once, their error measured), so a block costs ``O(m^3 + cells m)`` whatever the kernel and
-the number of readings; the maps cost ``O(cells m^2 / cells_per_block + cells m)``.
+the number of readings. Maps along a flight keep each block's factor and grow it by the
+readings that enter its nearest (:mod:`fieldsense.gp.blocks`): each block is then
+conditioned on a superset of its ``m`` nearest readings.
 
 What this gives up, and what it keeps (see ``docs/solver.md``):
 
@@ -182,6 +188,7 @@ class _MapCache:
     blocks: dict[bytes, Block | tuple[Index, Array]] = field(default_factory=dict)
     n: int = 0
     out: Array | None = None
+    groups: tuple[list[bytes], list[Index], Array, Array] | None = None
 
     def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
         """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
@@ -190,7 +197,7 @@ class _MapCache:
             a is b for a, b in zip(self.parts, parts, strict=False)
         )
         if not prefix or layout != self.layout:
-            self.blocks, self.n, self.out = {}, 0, None
+            self.blocks, self.n, self.out, self.groups = {}, 0, None, None
         same = prefix and layout == self.layout and len(parts) == len(self.parts)
         self.parts, self.layout = parts, layout
         return same and self.out is not None
@@ -361,35 +368,34 @@ class LocalPosterior(Posterior):
             out = self._solve(obs, r, u, np.arange(n), t, prior_var)
             return out[0], out[1], out[2]
         side = self._side(t, grid)
-        key = np.floor(t.centres / side).astype(np.int64)
-        _, block = np.unique(key, axis=0, return_inverse=True)
-        order = np.argsort(block.reshape(-1), kind="stable")
-        groups = np.split(order, np.flatnonzero(np.diff(block.reshape(-1)[order])) + 1)
         cache = self.cache if grid is not None else None
-        keep = False
         if cache is not None:
             if cache.start(self.parts, (grid, side, u is None, self.mean, m)):
                 assert cache.out is not None
                 return cache.out[0], cache.out[1], cache.out[2]
-            big = max(len(g) for g in groups)
-            keep = len(groups) * _block_bytes(m, big) <= _CACHE_BYTES
+            if cache.groups is None:
+                cache.groups = _groups(t, side)
+            groups = cache.groups
+        else:
+            groups = _groups(t, side)
+        names, members_of, lo, hi = groups
+        big = max(len(g) for g in members_of)
+        keep = cache is not None and len(names) * _block_bytes(m, big) <= _CACHE_BYTES
+        if keep and cache is not None and cache.out is not None and len(cache.blocks) == len(names):
+            out = self._advance_all(cache, t, prior_var, m)
+            cache.n, cache.out = n, out
+            return out[0], out[1], out[2]
         out = np.empty((3, len(t)))
-        tree: cKDTree | None = None
-        for members in groups:
+        tree = cKDTree(obs.centres)
+        for b, members in enumerate(members_of):
             sub, pv = t.take(members), prior_var[members]
-            lo, hi = sub.centres.min(axis=0), sub.centres.max(axis=0)
-            name = key[members[0]].tobytes()
-            kept = cache.blocks.get(name) if cache is not None else None
-            if isinstance(kept, Block) and cache is not None:
-                kept = cache.blocks[name] = self._advance(kept, cache.n, m, sub, pv, lo, hi)
-                out[:, members] = kept.terms
-                continue
-            tree = tree if tree is not None else cKDTree(obs.centres)
-            nb, nk = nearest(tree, obs.centres, lo, hi, m)
+            name = names[b]
+            nb, nk = nearest(tree, obs.centres, lo[b], hi[b], m)
             if cache is not None and keep:
                 blk = cache.blocks[name] = self._build(nb, (nk, nb), sub, pv)
                 out[:, members] = blk.terms
                 continue
+            kept = cache.blocks.get(name) if cache is not None else None
             nb = np.sort(nb)
             if isinstance(kept, tuple) and np.array_equal(kept[0], nb):
                 out[:, members] = kept[1]
@@ -400,6 +406,28 @@ class LocalPosterior(Posterior):
         if cache is not None:
             cache.n, cache.out = n, out
         return out[0], out[1], out[2]
+
+    def _advance_all(self, cache: _MapCache, t: _Set, prior_var: Array, m: int) -> Array:
+        """The cached map given readings ``cache.n:`` too: only blocks that some of them
+        enter are touched (module ``gp.blocks``)."""
+        assert cache.out is not None
+        assert cache.groups is not None
+        obs = self._all[0]
+        names, members_of, lo, hi = cache.groups
+        out = cache.out.copy()
+        new = np.arange(cache.n, len(obs))
+        if new.size == 0:
+            return out
+        kk = keys(lo[:, None, :], hi[:, None, :], obs.centres[new][None, :, :])
+        kept = [cache.blocks[name] for name in names]
+        kth = np.array([blk.top[0][-1] for blk in kept if isinstance(blk, Block)])
+        for b in np.flatnonzero(np.any(kk < kth[:, None], axis=1)):
+            members, blk = members_of[b], kept[b]
+            assert isinstance(blk, Block)
+            blk = self._advance(blk, new, kk[b], m, t.take(members), prior_var[members])
+            cache.blocks[names[b]] = blk
+            out[:, members] = blk.terms
+        return out
 
     def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:
         """Block side (m): ``b x b`` cells, ``b`` the largest power of two up to
@@ -429,15 +457,12 @@ class LocalPosterior(Posterior):
         return self._checked(blk)
 
     def _advance(
-        self, blk: Block, since: int, m: int, t: _Set, prior_var: Array, lo: Array, hi: Array
+        self, blk: Block, new: Index, k_new: Array, m: int, t: _Set, prior_var: Array
     ) -> Block:
-        """``blk`` given readings ``since:`` too: those that enter it are appended to its
-        factor, or it is refreshed to its ``m`` nearest (module ``gp.blocks``)."""
+        """``blk`` given the readings ``new`` (keys ``k_new``) too: those that enter it are
+        appended to its factor, or it is refreshed to its ``m`` nearest (``gp.blocks``)."""
         obs, r, u = self._uses_values()
-        new = np.arange(since, len(obs))
-        if new.size == 0:
-            return blk
-        enter, blk.top = entries(blk.top, keys(lo, hi, obs.centres[new]), new, m)
+        enter, blk.top = entries(blk.top, k_new, new, m)
         add = new[enter]
         if add.size == 0:
             return blk
@@ -568,6 +593,18 @@ def _earlier(
     if out.shape[1] < VECCHIA:
         out = np.pad(out, ((0, 0), (0, VECCHIA - out.shape[1])), constant_values=n)
     return out.astype(np.int64)
+
+
+def _groups(t: _Set, side: float) -> tuple[list[bytes], list[Index], Array, Array]:
+    """Blocks of side ``side`` (m): names, members (indices into ``t``), boxes' corners."""
+    key = np.floor(t.centres / side).astype(np.int64)
+    _, block = np.unique(key, axis=0, return_inverse=True)
+    block = block.reshape(-1)
+    order = np.argsort(block, kind="stable")
+    members = np.split(order, np.flatnonzero(np.diff(block[order])) + 1)
+    lo = np.array([t.centres[g].min(axis=0) for g in members])
+    hi = np.array([t.centres[g].max(axis=0) for g in members])
+    return [key[g[0]].tobytes() for g in members], members, lo, hi
 
 
 def _block_bytes(m: int, cells: int) -> int:
