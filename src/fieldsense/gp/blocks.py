@@ -197,11 +197,10 @@ class Block:
 
     def covariance(self, keep: Index) -> Array:
         """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
-        s = self.size
-        up = np.triu(self.fac[:s, :s], 1)
-        c = up + up.T
-        c[np.diag_indices(s)] = self.cdiag[:s]
-        return c[np.ix_(keep, keep)]
+        a = self.fac[np.ix_(keep, keep)]
+        c = np.where(keep[:, None] < keep[None, :], a, a.T)  # C lies above the diagonal
+        c[np.diag_indices_from(c)] = self.cdiag[keep]
+        return c
 
     def _reserve(self, cap: int) -> None:
         s, cells = self.size, self.k.shape[1]

@@ -119,7 +119,7 @@ class Tables:
         and a mask of the pairs that must be summed exactly (``None``: no such pair)."""
         dx, dy = ca[..., 0] - cb[..., 0], ca[..., 1] - cb[..., 1]
         d = np.sqrt(dx * dx + dy * dy)
-        ua, ub = np.unique(sa), np.unique(sb)
+        ua, ub = _distinct(sa), _distinct(sb)
         if ua.size == 1 and ub.size == 1:
             v = self._values(int(ua[0]), int(ub[0]), d)
             return (np.zeros(d.shape), np.ones(d.shape, dtype=bool)) if v is None else (v, None)
@@ -141,7 +141,7 @@ class Tables:
     ) -> tuple[Array, NDArray[np.bool_] | None]:
         """As :meth:`pairs` for every pair of ``a (n,)`` with ``b (m,)``: ``(n, m)``."""
         d = distance.cdist(ca, cb)
-        ua, ub = np.unique(sa), np.unique(sb)
+        ua, ub = _distinct(sa), _distinct(sb)
         if ua.size == 1 and ub.size == 1:
             v = self._values(int(ua[0]), int(ub[0]), d)
             return (np.zeros(d.shape), np.ones(d.shape, dtype=bool)) if v is None else (v, None)
@@ -207,6 +207,13 @@ class Tables:
             r = np.sqrt(x * x + y * y)
             out[k : k + rows] = np.mean(self.model.smooth_covariance(r) @ w, axis=1)
         return out
+
+
+def _distinct(ids: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The distinct shape ids (one comparison when all are equal, the common case)."""
+    if ids.size and ids.min() == ids.max():
+        return np.array([ids.flat[0]], dtype=np.int64)
+    return np.unique(ids)
 
 
 def _key(offsets: Array, weights: Array) -> Array:
