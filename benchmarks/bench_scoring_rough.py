@@ -8,8 +8,9 @@ The paper's scale (4 x 4 m, 80 x 80 cells, range 0.646 m), the flight of
 s), the truth a field drawn from the same rough kernel. Timed: :func:`evaluate_flight`,
 which conditions on the readings over time and evaluates the mean map and the mean
 posterior variance every ``platform.decision_period_s`` = 1 s (901 evaluations) plus the
-final maps; the local solver keeps every grid block whose nearest readings did not change
-since the previous evaluation (an incremental map). Target (issue 11): <= 10 s. Each kernel
+final maps; the local solver keeps every grid block's factor and grows it by the readings
+that enter the block's nearest since the previous evaluation (``gp/blocks.py``). Target
+(issue 11): <= 10 s. Each kernel
 runs in a fresh process with BLAS pinned to one thread; wall and CPU time, peak memory and
 the load average are printed (the machine may be shared).
 """

@@ -228,3 +228,18 @@ def test_blocks_rank_and_entries_against_a_sort() -> None:
             assert enter[j] == (np.sum(k[:i] <= k[i]) < 40)
         upto = np.lexsort((np.arange(new[-1] + 1), k[: new[-1] + 1]))[:40]
         assert np.array_equal(top[1], upto)
+
+
+def test_a_shape_seen_in_small_batches_gets_its_table() -> None:
+    """A 31 Hz flight conditioned every second brings 31 readings a batch, fewer than
+    tables.MIN_COUNT = 32: the shape is counted over batches, gets its table at the second,
+    and the first batch's readings take its id too (none left to the exact sums)."""
+    model = make_model("exponential", 1.0, 0.646, 0.0)
+    rng = np.random.default_rng(9)
+    obs = observe(SENSOR, Poses.nadir(rng.uniform(0.0, 4.0, (62, 2)), 1.8), np.zeros(62))
+    post = LocalPosterior.prior(model, LOWER, UPPER).condition(obs[:31])
+    assert np.all(post._all[0].shapes == -1)  # 31 < MIN_COUNT: not yet a shape
+    post = post.condition(obs[31:])
+    shapes = post._all[0].shapes
+    assert np.all(shapes == shapes[0])
+    assert shapes[0] > 0

@@ -37,8 +37,10 @@ Definitions and decisions
   network" over which Figs. 11-12 draw the trajectory (as a std, degC).
 - **Efficiency**: the readings between two evaluation times are one incremental
   ``condition`` (in chunks of :data:`fieldsense.estimate.CHUNK`); nothing is refitted. For
-  the spectral solver each evaluation costs ``O(M^2)`` (see ``_GridScore``); other solvers
-  evaluate with ``predict``.
+  the spectral solver each evaluation costs ``O(M^2)`` (see ``_GridScore``); the
+  nearest-neighbour solver keeps its grid blocks' factors between evaluations and grows
+  only those the new readings enter (:mod:`fieldsense.gp.blocks`); other solvers evaluate
+  with ``predict``.
 - **Prior extent**: as ``fieldsense estimate``, the area grown to cover every reading's
   footprint.
 """
