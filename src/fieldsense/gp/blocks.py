@@ -1,4 +1,5 @@
-"""Blocks of the nearest-neighbour solver: which readings a block sees, and its factor kept.
+"""Blocks of the nearest-neighbour solver: which readings a block sees, its factor kept, and
+the readings and blocks shared along a lineage of posteriors (:class:`Store`, :class:`MapCache`).
 
 A block is a square of targets (grid cells) conditioned exactly on a set ``S`` of readings
 (:mod:`fieldsense.gp.local`). Readings are ranked for a block ``[lo, hi]`` by :func:`keys`:
@@ -23,7 +24,7 @@ Along a flight (posteriors each conditioned on more readings than the last) a
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,8 +33,12 @@ from scipy.spatial import cKDTree
 
 from fieldsense._typing import Array
 from fieldsense.gp.numerics import cholesky
+from fieldsense.gp.tables import IRREGULAR, Tables
+from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.sensors import Footprint
 
 Index = NDArray[np.int64]
+_TREE_TAIL = 1024  # readings after the Vecchia search tree before it is built again
 Pairs = Callable[[Index, Index], Array]
 """``cov(ia, ib)``: the ``(len(ia), len(ib))`` prior covariances of readings with readings."""
 Cross = Callable[[Index], Array]
@@ -217,4 +222,117 @@ class Block:
             setattr(self, name, v)
 
 
-__all__ = ["Block", "entries", "keys", "nearest"]
+class Store:
+    """The readings of one lineage of posteriors in growing arrays (centres, shape ids, noise
+    variances, values) and a search tree over a prefix, so conditioning on a few more
+    readings does not copy all of them. Appended in place only by the posterior whose
+    ``parts`` it holds (the newest); any other gets a copy."""
+
+    def __init__(self) -> None:
+        self.parts: tuple[tuple[Readings, Index], ...] = ()
+        self.n = 0
+        self.centres, self.noise = np.zeros((0, 2)), np.zeros(0)
+        self.shapes = np.zeros(0, dtype=np.int64)
+        self.values: Array | None = np.zeros(0)
+        self.tree: tuple[int, cKDTree] | None = None
+
+    def extended(
+        self, parts: tuple[tuple[Readings, Index], ...], new: Readings, sid: Index
+    ) -> Store:
+        """The store of ``parts`` plus ``(new, sid)``: this one if it holds ``parts``."""
+        store = self
+        if self.parts is not parts:
+            store = Store()
+            for r, s in parts:
+                store = store.extended(store.parts, r, s)
+        n, k = store.n, len(new)
+        if n + k > len(store.noise):
+            cap = max(n + k, 2 * len(store.noise), 1024)
+            store._grow(cap)
+        store.centres[n : n + k] = new.footprint.centres()
+        store.shapes[n : n + k], store.noise[n : n + k] = sid, new.noise_var
+        if store.values is not None and new.values is not None:
+            store.values[n : n + k] = new.values
+        else:
+            store.values = None
+        store.parts, store.n = (*parts, (new, sid)), n + k
+        return store
+
+    def reclassify(self, tables: Tables) -> None:
+        """Shape ids for the readings stored as irregular whose shape has since a table."""
+        odd = np.flatnonzero(self.shapes[: self.n] == IRREGULAR)
+        if odd.size:
+            fp = Footprint.concat([r.footprint for r, _ in self.parts])[odd]
+            self.shapes[odd] = tables.classify(fp, register=False)
+
+    def _grow(self, cap: int) -> None:
+        n = self.n
+        for name in ("centres", "noise", "shapes", "values"):
+            a = getattr(self, name)
+            if a is not None:
+                b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype)
+                b[:n] = a[:n]
+                setattr(self, name, b)
+
+    def earlier_tree(self, s: int) -> tuple[int, cKDTree | None]:
+        """A tree over readings ``0..t-1`` for some ``t <= s`` with ``s - t <= _TREE_TAIL``."""
+        if s == 0:
+            return 0, None
+        if self.tree is None or self.tree[0] > s or s - self.tree[0] > _TREE_TAIL:
+            self.tree = (s, cKDTree(self.centres[:s]))
+        return self.tree
+
+
+@dataclass
+class MapCache:
+    """Grid blocks of the posteriors of one lineage (each conditioned on more readings than
+    the last), shared between them, so a map along a flight recomputes only what the new
+    readings change: a :class:`~fieldsense.gp.blocks.Block` per block (its factor grown by
+    the readings that enter it) when they fit in a memory budget, else the block's
+    nearest readings and terms (kept while those readings are unchanged).
+
+    Valid for a posterior whose ``parts`` extend ``parts`` (the same readings objects, so
+    the same indices name the same readings) on the same grid and block layout; ``n``
+    readings made the last map, whose terms are ``out``.
+    """
+
+    parts: tuple[tuple[Readings, Index], ...] = ()
+    layout: tuple[object, ...] = ()
+    blocks: dict[bytes, Block | tuple[Index, Array]] = field(default_factory=dict)
+    n: int = 0
+    out: Array | None = None
+    groups: tuple[list[bytes], list[Index], Array, Array] | None = None
+
+    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
+        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
+        true if the cached map is this one (no reading since)."""
+        prefix = len(parts) >= len(self.parts) and all(
+            a is b for a, b in zip(self.parts, parts, strict=False)
+        )
+        if not prefix or layout != self.layout:
+            self.blocks, self.n, self.out, self.groups = {}, 0, None, None
+        same = prefix and layout == self.layout and len(parts) == len(self.parts)
+        self.parts, self.layout = parts, layout
+        return same and self.out is not None
+
+
+def groups(centres: Array, side: float) -> tuple[list[bytes], list[Index], Array, Array]:
+    """Blocks of side ``side`` (m) over targets at ``centres``: names, members (indices),
+    boxes' corners."""
+    key = np.floor(centres / side).astype(np.int64)
+    _, block = np.unique(key, axis=0, return_inverse=True)
+    block = block.reshape(-1)
+    order = np.argsort(block, kind="stable")
+    members = np.split(order, np.flatnonzero(np.diff(block[order])) + 1)
+    lo = np.array([centres[g].min(axis=0) for g in members])
+    hi = np.array([centres[g].max(axis=0) for g in members])
+    return [key[g[0]].tobytes() for g in members], members, lo, hi
+
+
+def block_bytes(m: int, cells: int) -> int:
+    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``)."""
+    cap = 3 * m // 2 + max(16, 3 * m // 4)
+    return 8 * (cap * cap + 2 * cap * cells)
+
+
+__all__ = ["Block", "MapCache", "Store", "block_bytes", "entries", "groups", "keys", "nearest"]

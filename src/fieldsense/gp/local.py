@@ -52,7 +52,7 @@ from scipy.spatial import cKDTree, distance
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
-from fieldsense.gp.blocks import Block, entries, keys, nearest
+from fieldsense.gp.blocks import Block, MapCache, Store, block_bytes, entries, groups, keys, nearest
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     FIX,
@@ -75,7 +75,7 @@ TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.table
 _VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
 _BLOCK_POINTS = 4096  # most targets per solve (memory: targets x m doubles)
 _CACHE_BYTES = 1 << 30  # most memory for the factors a map cache keeps (estimated up front)
-_TREE_TAIL = 1024  # readings after the Vecchia search tree before it is built again
+"""Bytes: a lineage's grid blocks keep their factors when the estimate fits."""
 LOCAL_FLOOR = 0.1
 """The local solver's noise floor relative to the tables' tolerance (times the sill): below
 it the tables' error, not the readings, would shape the blocks' factors."""
@@ -109,100 +109,6 @@ class _Set:
         return cls(xy, shapes, lambda: Footprint(xy[:, None, :], np.ones((xy.shape[0], 1))))
 
 
-class _Store:
-    """The readings of one lineage of posteriors in growing arrays (centres, shape ids, noise
-    variances, values) and a search tree over a prefix, so conditioning on a few more
-    readings does not copy all of them. Appended in place only by the posterior whose
-    ``parts`` it holds (the newest); any other gets a copy."""
-
-    def __init__(self) -> None:
-        self.parts: tuple[tuple[Readings, Index], ...] = ()
-        self.n = 0
-        self.centres, self.noise = np.zeros((0, 2)), np.zeros(0)
-        self.shapes = np.zeros(0, dtype=np.int64)
-        self.values: Array | None = np.zeros(0)
-        self.tree: tuple[int, cKDTree] | None = None
-
-    def extended(
-        self, parts: tuple[tuple[Readings, Index], ...], new: Readings, sid: Index
-    ) -> _Store:
-        """The store of ``parts`` plus ``(new, sid)``: this one if it holds ``parts``."""
-        store = self
-        if self.parts is not parts:
-            store = _Store()
-            for r, s in parts:
-                store = store.extended(store.parts, r, s)
-        n, k = store.n, len(new)
-        if n + k > len(store.noise):
-            cap = max(n + k, 2 * len(store.noise), 1024)
-            store._grow(cap)
-        store.centres[n : n + k] = new.footprint.centres()
-        store.shapes[n : n + k], store.noise[n : n + k] = sid, new.noise_var
-        if store.values is not None and new.values is not None:
-            store.values[n : n + k] = new.values
-        else:
-            store.values = None
-        store.parts, store.n = (*parts, (new, sid)), n + k
-        return store
-
-    def reclassify(self, tables: Tables) -> None:
-        """Shape ids for the readings stored as irregular whose shape has since a table."""
-        odd = np.flatnonzero(self.shapes[: self.n] == IRREGULAR)
-        if odd.size:
-            fp = Footprint.concat([r.footprint for r, _ in self.parts])[odd]
-            self.shapes[odd] = tables.classify(fp, register=False)
-
-    def _grow(self, cap: int) -> None:
-        n = self.n
-        for name in ("centres", "noise", "shapes", "values"):
-            a = getattr(self, name)
-            if a is not None:
-                b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype)
-                b[:n] = a[:n]
-                setattr(self, name, b)
-
-    def earlier_tree(self, s: int) -> tuple[int, cKDTree | None]:
-        """A tree over readings ``0..t-1`` for some ``t <= s`` with ``s - t <= _TREE_TAIL``."""
-        if s == 0:
-            return 0, None
-        if self.tree is None or self.tree[0] > s or s - self.tree[0] > _TREE_TAIL:
-            self.tree = (s, cKDTree(self.centres[:s]))
-        return self.tree
-
-
-@dataclass
-class _MapCache:
-    """Grid blocks of the posteriors of one lineage (each conditioned on more readings than
-    the last), shared between them, so a map along a flight recomputes only what the new
-    readings change: a :class:`~fieldsense.gp.blocks.Block` per block (its factor grown by
-    the readings that enter it) when they fit in :data:`_CACHE_BYTES`, else the block's
-    nearest readings and terms (kept while those readings are unchanged).
-
-    Valid for a posterior whose ``parts`` extend ``parts`` (the same readings objects, so
-    the same indices name the same readings) on the same grid and block layout; ``n``
-    readings made the last map, whose terms are ``out``.
-    """
-
-    parts: tuple[tuple[Readings, Index], ...] = ()
-    layout: tuple[object, ...] = ()
-    blocks: dict[bytes, Block | tuple[Index, Array]] = field(default_factory=dict)
-    n: int = 0
-    out: Array | None = None
-    groups: tuple[list[bytes], list[Index], Array, Array] | None = None
-
-    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
-        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
-        true if the cached map is this one (no reading since)."""
-        prefix = len(parts) >= len(self.parts) and all(
-            a is b for a, b in zip(self.parts, parts, strict=False)
-        )
-        if not prefix or layout != self.layout:
-            self.blocks, self.n, self.out, self.groups = {}, 0, None, None
-        same = prefix and layout == self.layout and len(parts) == len(self.parts)
-        self.parts, self.layout = parts, layout
-        return same and self.out is not None
-
-
 @dataclass(frozen=True)
 class LocalPosterior(Posterior):
     """Nearest-neighbour posterior; see the module docstring.
@@ -218,8 +124,8 @@ class LocalPosterior(Posterior):
     mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     parts: tuple[tuple[Readings, Index], ...] = ()
-    cache: _MapCache = field(default_factory=lambda: _MapCache(), compare=False, repr=False)
-    store: _Store = field(default_factory=lambda: _Store(), compare=False, repr=False)
+    cache: MapCache = field(default_factory=lambda: MapCache(), compare=False, repr=False)
+    store: Store = field(default_factory=lambda: Store(), compare=False, repr=False)
 
     @classmethod
     def prior(
@@ -278,7 +184,7 @@ class LocalPosterior(Posterior):
         """All readings as one set, their noise variances (with the nugget) and residuals."""
         st, parts = self.store, self.parts
         if st.parts is not parts:  # a store another posterior extended: copy (rare)
-            st = _Store()
+            st = Store()
             for rd, sid in parts:
                 st = st.extended(st.parts, rd, sid)
         n = st.n
@@ -355,7 +261,7 @@ class LocalPosterior(Posterior):
         self, t: _Set, prior_var: Array, grid: tuple[object, ...] | None = None
     ) -> tuple[Array, Array, Array]:
         """The three terms of Eqs. 4-5 at the functionals ``t``, block by block; ``grid``
-        names a grid whose blocks the lineage's :class:`_MapCache` may keep."""
+        names a grid whose blocks the lineage's :class:`MapCache` may keep."""
         n = len(self)
         if n == 0:
             zero = np.zeros(len(t))
@@ -374,13 +280,13 @@ class LocalPosterior(Posterior):
                 assert cache.out is not None
                 return cache.out[0], cache.out[1], cache.out[2]
             if cache.groups is None:
-                cache.groups = _groups(t, side)
-            groups = cache.groups
+                cache.groups = groups(t.centres, side)
+            layout = cache.groups
         else:
-            groups = _groups(t, side)
-        names, members_of, lo, hi = groups
+            layout = groups(t.centres, side)
+        names, members_of, lo, hi = layout
         big = max(len(g) for g in members_of)
-        keep = cache is not None and len(names) * _block_bytes(m, big) <= _CACHE_BYTES
+        keep = cache is not None and len(names) * block_bytes(m, big) <= _CACHE_BYTES
         if keep and cache is not None and cache.out is not None and len(cache.blocks) == len(names):
             out = self._advance_all(cache, t, prior_var, m)
             cache.n, cache.out = n, out
@@ -407,7 +313,7 @@ class LocalPosterior(Posterior):
             cache.n, cache.out = n, out
         return out[0], out[1], out[2]
 
-    def _advance_all(self, cache: _MapCache, t: _Set, prior_var: Array, m: int) -> Array:
+    def _advance_all(self, cache: MapCache, t: _Set, prior_var: Array, m: int) -> Array:
         """The cached map given readings ``cache.n:`` too: only blocks that some of them
         enter are touched (module ``gp.blocks``)."""
         assert cache.out is not None
@@ -593,24 +499,6 @@ def _earlier(
     if out.shape[1] < VECCHIA:
         out = np.pad(out, ((0, 0), (0, VECCHIA - out.shape[1])), constant_values=n)
     return out.astype(np.int64)
-
-
-def _groups(t: _Set, side: float) -> tuple[list[bytes], list[Index], Array, Array]:
-    """Blocks of side ``side`` (m): names, members (indices into ``t``), boxes' corners."""
-    key = np.floor(t.centres / side).astype(np.int64)
-    _, block = np.unique(key, axis=0, return_inverse=True)
-    block = block.reshape(-1)
-    order = np.argsort(block, kind="stable")
-    members = np.split(order, np.flatnonzero(np.diff(block[order])) + 1)
-    lo = np.array([t.centres[g].min(axis=0) for g in members])
-    hi = np.array([t.centres[g].max(axis=0) for g in members])
-    return [key[g[0]].tobytes() for g in members], members, lo, hi
-
-
-def _block_bytes(m: int, cells: int) -> int:
-    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``)."""
-    cap = 3 * m // 2 + max(16, 3 * m // 4)
-    return 8 * (cap * cap + 2 * cap * cells)
 
 
 def _vecchia(
