@@ -1,14 +1,20 @@
 """The nearest-neighbour solver: any kernel, any number of readings (local kriging in blocks).
 
-The grid (or any set of points) is cut into square blocks; each block is conditioned on the
-``m`` readings nearest to it (``m = neighbours``, by centre distance to the block), and its
-cells get the exact Eqs. 4-5 *given those readings*:
+The grid (or any set of points) is cut into square blocks of ``b x b`` cells (``b`` from
+the cost model: a block's factor, ``m^3 / 3`` flops, costs what its cells' own solves do,
+``m^2`` each, when it has about ``m / 3`` cells; at most half the kernel's range from the
+block's centre to its corners), whatever the readings' spread. Each block is conditioned on
+the ``m`` readings nearest to it (``m = neighbours``; the order of
+:func:`fieldsense.gp.blocks.keys`), and its cells get the exact Eqs. 4-5 *given those
+readings*:
 
     k_b' C_NN^-1 u_N,   k_b' C_NN^-1 1,   K(0) - k_b' C_NN^-1 k_b.
 
 Covariances come from :class:`~fieldsense.gp.tables.Tables` (footprint shapes tabulated
 once, their error measured), so a block costs ``O(m^3 + cells m)`` whatever the kernel and
-the number of readings; the maps cost ``O(cells m^2 / cells_per_block + cells m)``.
+the number of readings. Maps along a flight keep each block's factor and grow it by the
+readings that enter its nearest (:mod:`fieldsense.gp.blocks`): each block is then
+conditioned on a superset of its ``m`` nearest readings.
 
 What this gives up, and what it keeps (see ``docs/solver.md``):
 
@@ -35,6 +41,7 @@ Vecchia summary exactly (it is a sum of squares). Readings are fused with at lea
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -45,6 +52,7 @@ from scipy.spatial import cKDTree, distance
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
+from fieldsense.gp.blocks import Block, MapCache, Store, block_bytes, entries, groups, keys, nearest
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     FIX,
@@ -66,52 +74,39 @@ VECCHIA = 32
 TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.tables)
 _VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
 _BLOCK_POINTS = 4096  # most targets per solve (memory: targets x m doubles)
+_CACHE_BYTES = 1 << 30  # most memory for the factors a map cache keeps (estimated up front)
+"""Bytes: a lineage's grid blocks keep their factors when the estimate fits."""
 LOCAL_FLOOR = 0.1
 """The local solver's noise floor relative to the tables' tolerance (times the sill): below
 it the tables' error, not the readings, would shape the blocks' factors."""
 LOCAL_FIX = "raise [solver] neighbours, set [solver] method = 'dense' (exact), or " + FIX
 """What a refusal of the local solver's answer suggests changing."""
+_WHAT = ("local solver", LOCAL_FIX)
 
 
 @dataclass(frozen=True)
 class _Set:
-    """Functionals: footprints, their centres ``(n, 2)`` and shape ids ``(n,)``."""
+    """Functionals: centres ``(n, 2)``, shape ids ``(n,)`` and their footprints (built when
+    first needed: only pairs without a table read them)."""
 
-    footprint: Footprint
     centres: Array
     shapes: Index
+    make: Callable[[], Footprint]
 
     def __len__(self) -> int:
         return int(self.centres.shape[0])
 
+    @cached_property
+    def footprint(self) -> Footprint:
+        return self.make()
+
+    def take(self, rows: Index) -> _Set:
+        return _Set(self.centres[rows], self.shapes[rows], lambda: self.footprint[rows])
+
     @classmethod
     def points(cls, xy: Array) -> _Set:
-        fp = Footprint(xy[:, None, :], np.ones((xy.shape[0], 1)))
-        return cls(fp, xy, np.full(xy.shape[0], POINT, dtype=np.int64))
-
-
-@dataclass
-class _MapCache:
-    """Grid blocks' terms of the posteriors of one lineage (each conditioned on more readings
-    than the last), shared between them: a block whose nearest readings are unchanged keeps
-    its terms, so a map along a flight recomputes only the blocks near the new readings.
-
-    Valid for a posterior whose ``parts`` extend ``parts`` (the same readings objects, so
-    the same indices name the same readings) on the same grid and block layout.
-    """
-
-    parts: tuple[tuple[Readings, Index], ...] = ()
-    layout: tuple[object, ...] = ()
-    blocks: dict[bytes, tuple[Index, Array]] = field(default_factory=dict)
-
-    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> None:
-        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop."""
-        prefix = len(parts) >= len(self.parts) and all(
-            a is b for a, b in zip(self.parts, parts, strict=False)
-        )
-        if not prefix or layout != self.layout:
-            self.blocks = {}
-        self.parts, self.layout = parts, layout
+        shapes = np.full(xy.shape[0], POINT, dtype=np.int64)
+        return cls(xy, shapes, lambda: Footprint(xy[:, None, :], np.ones((xy.shape[0], 1))))
 
 
 @dataclass(frozen=True)
@@ -129,7 +124,8 @@ class LocalPosterior(Posterior):
     mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     parts: tuple[tuple[Readings, Index], ...] = ()
-    cache: _MapCache = field(default_factory=lambda: _MapCache(), compare=False, repr=False)
+    cache: MapCache = field(default_factory=lambda: MapCache(), compare=False, repr=False)
+    store: Store = field(default_factory=lambda: Store(), compare=False, repr=False)
 
     @classmethod
     def prior(
@@ -173,9 +169,12 @@ class LocalPosterior(Posterior):
     def condition(self, readings: Readings) -> LocalPosterior:
         if len(readings) == 0:
             return self
+        known = len(self.tables.shapes)
         shapes = self.tables.classify(readings.footprint)
-        parts = (*self.parts, (readings, shapes))
-        post = replace(self, parts=parts)
+        store = self.store.extended(self.parts, readings, shapes)
+        if len(self.tables.shapes) > known:  # a shape counted over batches got its table
+            store.reclassify(self.tables)
+        post = replace(self, parts=store.parts, store=store)
         if len(self) <= self.neighbours:  # exact summary so far (or none): start afresh
             return post._with_summary(0, Summary())
         return post._with_summary(len(self), self.summary)
@@ -183,17 +182,19 @@ class LocalPosterior(Posterior):
     @cached_property
     def _all(self) -> tuple[_Set, Array, Array | None]:
         """All readings as one set, their noise variances (with the nugget) and residuals."""
-        fp = Footprint.concat([r.footprint for r, _ in self.parts])
-        shapes = np.concatenate([s for _, s in self.parts] + [np.zeros(0, dtype=np.int64)])
-        noise = np.concatenate([r.noise_var for r, _ in self.parts] + [np.zeros(0)])
-        have = bool(self.parts) and all(r.values is not None for r, _ in self.parts)
-        u = (
-            np.concatenate([r.values for r, _ in self.parts if r.values is not None]) - self.mean
-            if have
-            else None
-        )
-        r = effective_noise(noise, self.model.nugget, self.noise_floor())
-        return _Set(fp, fp.centres(), shapes), r, u
+        st, parts = self.store, self.parts
+        if st.parts is not parts:  # a store another posterior extended: copy (rare)
+            st = Store()
+            for rd, sid in parts:
+                st = st.extended(st.parts, rd, sid)
+        n = st.n
+
+        def footprints() -> Footprint:
+            return Footprint.concat([r.footprint for r, _ in parts])
+
+        r = effective_noise(st.noise[:n], self.model.nugget, self.noise_floor())
+        u = st.values[:n] - self.mean if st.values is not None and n else None
+        return _Set(st.centres[:n], st.shapes[:n], footprints), r, u
 
     def _with_summary(self, start: int, summary: Summary) -> LocalPosterior:
         """The Vecchia summary extended by readings ``start:``, in batches."""
@@ -207,7 +208,7 @@ class LocalPosterior(Posterior):
             return replace(self, summary=summary)
         for s in range(start, n, _VECCHIA_CHUNK):
             idx = np.arange(s, min(n, s + _VECCHIA_CHUNK))
-            nb = _earlier(obs.centres, idx, n)
+            nb = _earlier(obs.centres, idx, n, self.store.earlier_tree(s))
             summary = _vecchia(self, obs, r, u, idx, nb, summary)
         return replace(self, summary=summary)
 
@@ -260,7 +261,7 @@ class LocalPosterior(Posterior):
         self, t: _Set, prior_var: Array, grid: tuple[object, ...] | None = None
     ) -> tuple[Array, Array, Array]:
         """The three terms of Eqs. 4-5 at the functionals ``t``, block by block; ``grid``
-        names a grid whose blocks the lineage's :class:`_MapCache` may keep."""
+        names a grid whose blocks the lineage's :class:`MapCache` may keep."""
         n = len(self)
         if n == 0:
             zero = np.zeros(len(t))
@@ -269,36 +270,147 @@ class LocalPosterior(Posterior):
         if not self.summary.has_values:
             u = None
         m = min(self.neighbours, n)
-        out = np.empty((3, len(t)))
-        lo, hi = obs.centres.min(axis=0), obs.centres.max(axis=0)
-        dens = n / max(float(np.prod(np.maximum(hi - lo, 1e-9))), 1e-18)
-        side = 0.5 * math.sqrt(m / (math.pi * dens)) if m < n else math.inf
-        if m < n:  # a power of two (m): the layout stays put while the readings grow
-            side = 2.0 ** math.floor(math.log2(side))
-        cache = self.cache if grid is not None and m < n else None
-        if cache is not None:
-            cache.start(self.parts, (grid, side, u is None))
         if m == n:
-            out[:] = self._solve(obs, r, u, np.arange(n), t, prior_var)
+            out = self._solve(obs, r, u, np.arange(n), t, prior_var)
+            return out[0], out[1], out[2]
+        side = self._side(t, grid)
+        cache = self.cache if grid is not None else None
+        if cache is not None:
+            if cache.start(self.parts, (grid, side, u is None, self.mean, m)):
+                assert cache.out is not None
+                return cache.out[0], cache.out[1], cache.out[2]
+            if cache.groups is None:
+                cache.groups = groups(t.centres, side)
+            layout = cache.groups
         else:
-            tree = cKDTree(obs.centres)
-            keys = np.floor(t.centres / side).astype(np.int64)
-            _, block = np.unique(keys, axis=0, return_inverse=True)
-            block = block.reshape(-1)
-            order = np.argsort(block, kind="stable")
-            bounds = np.flatnonzero(np.diff(block[order])) + 1
-            for members in np.split(order, bounds):
-                nb = _nearest(tree, obs.centres, t.centres[members], m)
-                key = keys[members[0]].tobytes()
-                kept = cache.blocks.get(key) if cache is not None else None
-                if kept is not None and np.array_equal(kept[0], nb):
-                    out[:, members] = kept[1]
-                    continue
-                sub = _Set(t.footprint[members], t.centres[members], t.shapes[members])
-                out[:, members] = self._solve(obs, r, u, nb, sub, prior_var[members])
-                if cache is not None:
-                    cache.blocks[key] = (nb, out[:, members])
+            layout = groups(t.centres, side)
+        names, members_of, lo, hi = layout
+        big = max(len(g) for g in members_of)
+        keep = cache is not None and len(names) * block_bytes(m, big) <= _CACHE_BYTES
+        if keep and cache is not None and cache.out is not None and len(cache.blocks) == len(names):
+            out = self._advance_all(cache, t, prior_var, m)
+            cache.n, cache.out = n, out
+            return out[0], out[1], out[2]
+        out = np.empty((3, len(t)))
+        tree = cKDTree(obs.centres)
+        for b, members in enumerate(members_of):
+            sub, pv = t.take(members), prior_var[members]
+            name = names[b]
+            nb, nk = nearest(tree, obs.centres, lo[b], hi[b], m)
+            if cache is not None and keep:
+                blk = cache.blocks[name] = self._build(nb, (nk, nb), sub, pv)
+                out[:, members] = blk.terms
+                continue
+            kept = cache.blocks.get(name) if cache is not None else None
+            nb = np.sort(nb)
+            if isinstance(kept, tuple) and np.array_equal(kept[0], nb):
+                out[:, members] = kept[1]
+                continue
+            out[:, members] = self._solve(obs, r, u, nb, sub, pv)
+            if cache is not None:
+                cache.blocks[name] = (nb, out[:, members])
+        if cache is not None:
+            cache.n, cache.out = n, out
         return out[0], out[1], out[2]
+
+    def _advance_all(self, cache: MapCache, t: _Set, prior_var: Array, m: int) -> Array:
+        """The cached map given readings ``cache.n:`` too: only blocks that some of them
+        enter are touched (module ``gp.blocks``)."""
+        assert cache.out is not None
+        assert cache.groups is not None
+        obs = self._all[0]
+        names, members_of, lo, hi = cache.groups
+        out = cache.out.copy()
+        new = np.arange(cache.n, len(obs))
+        if new.size == 0:
+            return out
+        kk = keys(lo[:, None, :], hi[:, None, :], obs.centres[new][None, :, :])
+        kept = [cache.blocks[name] for name in names]
+        kth = np.array([blk.top[0][-1] for blk in kept if isinstance(blk, Block)])
+        for b in np.flatnonzero(np.any(kk < kth[:, None], axis=1)):
+            members, blk = members_of[b], kept[b]
+            assert isinstance(blk, Block)
+            blk = self._advance(blk, new, kk[b], m, t.take(members), prior_var[members])
+            cache.blocks[names[b]] = blk
+            out[:, members] = blk.terms
+        return out
+
+    def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:
+        """Block side (m): ``b x b`` cells, ``b`` the largest power of two up to
+        ``sqrt(m / 3)``, at which a block's factor (``m^3 / 3`` flops) costs what its cells'
+        own solves do (``m^2`` each), and at most such that the block's half-diagonal is half
+        the kernel's range; for points other than a grid, their spacing stands for the cell."""
+        b = 2.0 ** math.floor(math.log2(max(math.sqrt(self.neighbours / 3.0), 1.0)))
+        if grid is not None:
+            cell = float(grid[1])  # type: ignore[arg-type]
+        elif len(t) < 2:
+            return math.inf
+        else:
+            ext = t.centres.max(axis=0) - t.centres.min(axis=0)
+            cell = max(math.sqrt(float(np.prod(ext)) / len(t)), float(np.max(ext)) / len(t))
+            if cell <= 0:
+                return math.inf
+        fit = self.model.range / math.sqrt(2.0) / cell
+        return cell * (min(b, 2.0 ** math.floor(math.log2(fit))) if fit >= 1 else 1.0)
+
+    def _build(self, nb: Index, top: tuple[Array, Index], t: _Set, prior_var: Array) -> Block:
+        """A kept block conditioned on readings ``nb``, checked (see :meth:`_solve`)."""
+        obs, r, u = self._uses_values()
+        c = self._cov(obs, nb[:, None], obs, nb[None, :])
+        c[np.diag_indices_from(c)] += r[nb]
+        kx = self._cov(obs, nb[:, None], t, np.arange(len(t))[None, :])
+        blk = Block.build(nb, c, kx, r[nb], None if u is None else u[nb], prior_var, top, _WHAT)
+        return self._checked(blk)
+
+    def _advance(
+        self, blk: Block, new: Index, k_new: Array, m: int, t: _Set, prior_var: Array
+    ) -> Block:
+        """``blk`` given the readings ``new`` (keys ``k_new``) too: those that enter it are
+        appended to its factor, or it is refreshed to its ``m`` nearest (``gp.blocks``)."""
+        obs, r, u = self._uses_values()
+        enter, blk.top = entries(blk.top, k_new, new, m)
+        add = new[enter]
+        if add.size == 0:
+            return blk
+        cells = np.arange(len(t))[None, :]
+        if blk.size + add.size < blk.base + m // 2:
+            b = self._cov(obs, blk.idx[:, None], obs, add[None, :])
+            d = self._cov(obs, add[:, None], obs, add[None, :])
+            d[np.diag_indices_from(d)] += r[add]
+            kx = self._cov(obs, add[:, None], t, cells)
+            blk.grow(add, b, d, kx, r[add], None if u is None else u[add], _WHAT)
+            return self._checked(blk)
+        top = blk.top[1]  # refresh: the m nearest, of which those kept have covariances
+        sorter = np.argsort(blk.idx)
+        at = np.searchsorted(blk.idx, top, sorter=sorter)
+        old = at < blk.size
+        old[old] = blk.idx[sorter[at[old]]] == top[old]
+        pos = sorter[at[old]]
+        fresh = top[~old]
+        c = np.empty((len(top), len(top)))
+        c[np.ix_(old, old)] = blk.covariance(pos)
+        row = self._cov(obs, fresh[:, None], obs, top[None, :])
+        row[np.arange(len(fresh)), np.flatnonzero(~old)] += r[fresh]
+        c[~old, :], c[:, ~old] = row, row.T
+        kx = np.empty((len(top), len(t)))
+        kx[old], kx[~old] = blk.k[pos], self._cov(obs, fresh[:, None], t, cells)
+        uu = None if u is None else u[top]
+        blk = Block.build(top, c, kx, r[top], uu, prior_var, blk.top, _WHAT)
+        return self._checked(blk)
+
+    def _uses_values(self) -> tuple[_Set, Array, Array | None]:
+        obs, r, u = self._all
+        return obs, r, u if self.summary.has_values else None
+
+    def _checked(self, blk: Block) -> Block:
+        """``blk`` once its terms pass the bounds in its own ``C^-1`` inner product."""
+        s = blk.size
+        zu, z1 = blk.zu[:s], blk.z1[:s]
+        uu = float(zu @ zu) if np.all(np.isfinite(zu)) else math.nan
+        slack = max(self.tables.tol, 1e-6)
+        t = blk.terms
+        check_terms(t[0], t[1], t[2], self.model.sill, uu, float(z1 @ z1), LOCAL_FIX, slack)
+        return blk
 
     def _prior_variance(self, t: _Set) -> Array:
         idx = np.arange(len(t))
@@ -307,7 +419,7 @@ class LocalPosterior(Posterior):
     # -- the interface -------------------------------------------------------------------------
     def _target(self, fp: Footprint) -> _Set:
         shapes = self.tables.classify(fp)
-        return _Set(fp, fp.centres(), shapes)
+        return _Set(fp.centres(), shapes, lambda: fp)
 
     def variance(self, a: Footprint) -> Array:
         t = self._target(a)
@@ -322,7 +434,9 @@ class LocalPosterior(Posterior):
             return prior
         obs, r, _ = self._all
         both = np.concatenate([ta.centres, tb.centres])
-        nb = _nearest(cKDTree(obs.centres), obs.centres, both, min(n, 4 * self.neighbours))
+        lo, hi = both.min(axis=0), both.max(axis=0)
+        m = min(n, 4 * self.neighbours)
+        nb = np.sort(nearest(cKDTree(obs.centres), obs.centres, lo, hi, m)[0])
         c = self._cov(obs, nb[:, None], obs, nb[None, :])
         c[np.diag_indices_from(c)] += r[nb]
         chol = cholesky(c, r[nb], "local solver", LOCAL_FIX)
@@ -357,16 +471,26 @@ class LocalPosterior(Posterior):
         )
 
 
-def _earlier(centres: Array, idx: Index, n: int) -> Index:
+def _earlier(
+    centres: Array, idx: Index, n: int, tree: tuple[int, cKDTree | None] = (0, None)
+) -> Index:
     """``(len(idx), VECCHIA)`` the nearest readings before each of the consecutive readings
-    ``idx`` (nearest first; ``n`` marks none), whatever the batches the readings came in."""
+    ``idx`` (nearest first; ``n`` marks none), whatever the batches the readings came in;
+    ``tree`` searches readings ``0..t-1`` (``t`` at most ``idx[0]``), the rest are compared
+    directly."""
     s = int(idx[0])
-    d = distance.cdist(centres[idx], centres[idx])
-    d[np.triu_indices_from(d)] = np.inf  # within the chunk: only earlier readings
-    cand, dist = idx[None, :] + np.zeros((len(idx), 1), dtype=np.int64), d
-    if s:
-        k = min(s, VECCHIA)
-        dp, ip = cKDTree(centres[:s]).query(centres[idx], k=k)
+    t, search = tree if tree[1] is not None and tree[0] <= s else (0, None)
+    d = distance.cdist(centres[idx], centres[t : idx[-1] + 1])
+    d[:, s - t :][np.triu_indices(len(idx))] = np.inf  # within the chunk: only earlier readings
+    cand = np.broadcast_to(np.arange(t, idx[-1] + 1), d.shape)
+    if d.shape[1] > VECCHIA:  # the VECCHIA nearest of these (ties at the cut: either)
+        sel = np.argpartition(d, VECCHIA - 1, axis=1)[:, :VECCHIA]
+        cand, d = np.take_along_axis(cand, sel, axis=1), np.take_along_axis(d, sel, axis=1)
+    dist = d
+    if t:
+        assert search is not None
+        k = min(t, VECCHIA)
+        dp, ip = search.query(centres[idx], k=k)
         dp, ip = np.asarray(dp).reshape(len(idx), k), np.asarray(ip).reshape(len(idx), k)
         cand, dist = np.concatenate([ip, cand], axis=1), np.concatenate([dp, dist], axis=1)
     order = np.lexsort((cand, dist), axis=1)[:, :VECCHIA]
@@ -375,18 +499,6 @@ def _earlier(centres: Array, idx: Index, n: int) -> Index:
     if out.shape[1] < VECCHIA:
         out = np.pad(out, ((0, 0), (0, VECCHIA - out.shape[1])), constant_values=n)
     return out.astype(np.int64)
-
-
-def _nearest(tree: cKDTree, centres: Array, targets: Array, m: int) -> Index:
-    """The ``m`` readings nearest to the box around ``targets``, sorted by index."""
-    lo, hi = targets.min(axis=0), targets.max(axis=0)
-    mid, half = (lo + hi) / 2, (hi - lo) / 2
-    k = min(len(centres), 2 * m)
-    _, cand = tree.query(mid, k=k)
-    cand = np.atleast_1d(np.asarray(cand))
-    gap = np.maximum(np.abs(centres[cand] - mid) - half, 0.0)
-    dist = np.sum(gap * gap, axis=1)
-    return np.sort(cand[np.argsort(dist, kind="stable")[:m]]).astype(np.int64)
 
 
 def _vecchia(

@@ -1,0 +1,338 @@
+"""Blocks of the nearest-neighbour solver: which readings a block sees, its factor kept, and
+the readings and blocks shared along a lineage of posteriors (:class:`Store`, :class:`MapCache`).
+
+A block is a square of targets (grid cells) conditioned exactly on a set ``S`` of readings
+(:mod:`fieldsense.gp.local`). Readings are ranked for a block ``[lo, hi]`` by :func:`keys`:
+outside the box by the squared gap to it, inside by the squared distance to its centre
+(less the squared half-diagonal, so every reading inside comes first); ties by index. A
+block's *nearest* readings are the ``m`` first in that order.
+
+Along a flight (posteriors each conditioned on more readings than the last) a
+:class:`Block` keeps its Cholesky factor and grows it instead of starting again:
+
+* reading ``i`` *enters* the block when it is among the ``m`` nearest of readings
+  ``0..i``; entering readings are appended to ``S`` (new rows of the factor, ``O(s^2)``
+  each, instead of ``O(s^3)`` for a new factor);
+* so ``S`` always contains the block's ``m`` nearest readings (a reading among them now was
+  among them when it arrived, or at the last refresh), and conditioning on a superset can
+  only lower the variance towards the exact one: the std is at most that of the ``m``
+  nearest alone and never below the exact std, and the bounds of ``docs/solver.md`` hold;
+* when ``S`` has grown by ``m / 2`` readings it is *refreshed* to the ``m`` nearest, a
+  subset of ``S`` whose covariances are kept, so no covariance is computed twice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+from scipy.spatial import cKDTree
+
+from fieldsense._typing import Array
+from fieldsense.gp.numerics import cholesky
+from fieldsense.gp.tables import IRREGULAR, Tables
+from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.sensors import Footprint
+
+Index = NDArray[np.int64]
+_TREE_TAIL = 1024  # readings after the Vecchia search tree before it is built again
+Pairs = Callable[[Index, Index], Array]
+"""``cov(ia, ib)``: the ``(len(ia), len(ib))`` prior covariances of readings with readings."""
+Cross = Callable[[Index], Array]
+"""``cross(ia)``: the ``(len(ia), cells)`` prior covariances of readings with the block."""
+
+
+def keys(lo: Array, hi: Array, centres: Array) -> Array:
+    """Rank of readings at ``centres (..., 2)`` for the boxes ``[lo, hi]`` (``(..., 2)``,
+    broadcast against them), m^2, lower first."""
+    x, y = centres[..., 0], centres[..., 1]
+    gx = np.maximum(np.maximum(lo[..., 0] - x, x - hi[..., 0]), 0.0)
+    gy = np.maximum(np.maximum(lo[..., 1] - y, y - hi[..., 1]), 0.0)
+    out = gx * gx + gy * gy
+    dx, dy = x - (lo[..., 0] + hi[..., 0]) / 2, y - (lo[..., 1] + hi[..., 1]) / 2
+    hx, hy = (hi[..., 0] - lo[..., 0]) / 2, (hi[..., 1] - lo[..., 1]) / 2
+    inner = dx * dx + dy * dy - (hx * hx + hy * hy)
+    return np.asarray(np.where(out == 0.0, inner, out), dtype=np.float64)
+
+
+def nearest(tree: cKDTree, centres: Array, lo: Array, hi: Array, m: int) -> tuple[Index, Array]:
+    """The ``m`` readings first in the order of :func:`keys` and their keys, in that order
+    (exactly: candidates by distance to the centre are widened until none left out can
+    rank before the ``m``-th)."""
+    n = len(centres)
+    mid, h = (lo + hi) / 2, float(np.linalg.norm((hi - lo) / 2))
+    k = min(n, 2 * m)
+    while True:
+        dist, cand = tree.query(mid, k=k)
+        cand = np.atleast_1d(np.asarray(cand, dtype=np.int64))
+        kc = keys(lo, hi, centres[cand])
+        order = np.lexsort((cand, kc))[:m]
+        if k == n:
+            break
+        r = float(np.atleast_1d(dist)[-1])  # every reading left out is at least this far
+        bound = (r - h) ** 2 if r >= h else r * r - h * h
+        if kc[order[-1]] < bound:
+            break
+        k = min(n, 2 * k)
+    return cand[order], kc[order]
+
+
+def entries(
+    top: tuple[Array, Index], k_new: Array, i_new: Index, m: int
+) -> tuple[NDArray[np.bool_], tuple[Array, Index]]:
+    """Which of the consecutive new readings ``i_new`` (keys ``k_new``) enter a block whose
+    ``m`` nearest so far are ``top`` (keys ascending, indices), and the new ``top``."""
+    tk, ti = top
+    enter = np.zeros(len(i_new), dtype=bool)
+    cand = np.flatnonzero(k_new < tk[-1])  # only these can rank among the m first
+    if cand.size == 0:
+        return enter, top
+    kc = k_new[cand]
+    before = np.searchsorted(tk, kc, side="right")
+    among = np.sum(np.tri(cand.size, k=-1, dtype=bool) & (kc[None, :] <= kc[:, None]), axis=1)
+    enter[cand] = before + among < m
+    allk, alli = np.concatenate([tk, kc]), np.concatenate([ti, i_new[cand]])
+    order = np.lexsort((alli, allk))[:m]
+    return enter, (allk[order], alli[order])
+
+
+@dataclass
+class Block:
+    """One block's readings ``idx`` and factor: the lower triangle of ``fac`` is ``L`` (``C =
+    L L'``, noise included), its strict upper triangle ``C`` itself (diagonal ``cdiag``);
+    rows of the cross covariances ``k`` and of ``w = L^-1 k``; ``zu = L^-1 u``, ``z1 = L^-1 1``;
+    ``terms`` the three rows of Eqs. 4-5 at the block's cells; ``top`` its ``m`` nearest."""
+
+    idx: Index
+    fac: Array
+    cdiag: Array
+    k: Array
+    w: Array
+    zu: Array
+    z1: Array
+    terms: Array
+    top: tuple[Array, Index]
+    base: int
+
+    @property
+    def size(self) -> int:
+        return len(self.idx)
+
+    def nbytes(self) -> int:
+        return int(self.fac.nbytes + self.k.nbytes + self.w.nbytes)
+
+    @classmethod
+    def build(
+        cls,
+        idx: Index,
+        c: Array,
+        kx: Array,
+        r: Array,
+        u: Array | None,
+        prior_var: Array,
+        top: tuple[Array, Index],
+        what: tuple[str, str],
+    ) -> Block:
+        """From the covariance ``c`` of readings ``idx`` (noise included) and ``kx`` with the
+        cells; ``r`` their noise variances (pivots' floor), ``u`` residuals."""
+        s, cells = len(idx), kx.shape[1]
+        cap = s + max(16, s // 2)
+        fac, k, w = np.zeros((cap, cap)), np.zeros((cap, cells)), np.zeros((cap, cells))
+        chol = cholesky(c, r, *what)
+        iu = np.triu_indices(s, 1)
+        fac[:s, :s] = chol
+        fac[iu] = c[iu]
+        cdiag = np.zeros(cap)
+        cdiag[:s] = np.diag(c)
+        k[:s] = kx
+        w[:s] = linalg.solve_triangular(chol, kx, lower=True, check_finite=False)
+        zu, z1 = np.zeros(cap), np.zeros(cap)
+        z1[:s] = linalg.solve_triangular(chol, np.ones(s), lower=True, check_finite=False)
+        zu[:s] = (
+            linalg.solve_triangular(chol, u, lower=True, check_finite=False)
+            if u is not None
+            else np.nan
+        )
+        terms = np.empty((3, cells))
+        terms[0], terms[1] = zu[:s] @ w[:s], z1[:s] @ w[:s]
+        terms[2] = prior_var - np.einsum("ij,ij->j", w[:s], w[:s])
+        return cls(idx, fac, cdiag, k, w, zu, z1, terms, top, s)
+
+    def grow(
+        self,
+        new: Index,
+        b: Array,
+        d: Array,
+        kx: Array,
+        r: Array,
+        u: Array | None,
+        what: tuple[str, str],
+    ) -> None:
+        """Append readings ``new``: ``b`` their covariances with ``idx``, ``d`` among them
+        (noise included), ``kx`` with the cells; ``r``, ``u`` as in :meth:`build`."""
+        s, q = self.size, len(new)
+        if s + q > self.fac.shape[0]:
+            self._reserve(s + q + max(16, (s + q) // 2))
+        chol = self.fac[:s, :s]
+        l21 = linalg.solve_triangular(chol, b, lower=True, check_finite=False).T
+        l22 = cholesky(d - l21 @ l21.T, r, *what)
+        f = self.fac
+        f[s : s + q, :s], f[s : s + q, s : s + q] = l21, l22
+        f[:s, s : s + q] = b
+        iu = np.triu_indices(q, 1)
+        f[s + iu[0], s + iu[1]] = d[iu]
+        self.cdiag[s : s + q] = np.diag(d)
+        self.k[s : s + q] = kx
+        wn = linalg.solve_triangular(l22, kx - l21 @ self.w[:s], lower=True, check_finite=False)
+        self.w[s : s + q] = wn
+        z1 = linalg.solve_triangular(l22, 1.0 - l21 @ self.z1[:s], lower=True, check_finite=False)
+        zu = (
+            linalg.solve_triangular(l22, u - l21 @ self.zu[:s], lower=True, check_finite=False)
+            if u is not None
+            else np.full(q, np.nan)
+        )
+        self.z1[s : s + q], self.zu[s : s + q] = z1, zu
+        self.terms[0] += zu @ wn
+        self.terms[1] += z1 @ wn
+        self.terms[2] -= np.einsum("ij,ij->j", wn, wn)
+        self.idx = np.concatenate([self.idx, new])
+
+    def covariance(self, keep: Index) -> Array:
+        """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
+        a = self.fac[np.ix_(keep, keep)]
+        c = np.where(keep[:, None] < keep[None, :], a, a.T)  # C lies above the diagonal
+        c[np.diag_indices_from(c)] = self.cdiag[keep]
+        return c
+
+    def _reserve(self, cap: int) -> None:
+        s, cells = self.size, self.k.shape[1]
+        fac = np.zeros((cap, cap))
+        fac[:s, :s] = self.fac[:s, :s]
+        self.fac = fac
+        for name in ("k", "w"):
+            a = np.zeros((cap, cells))
+            a[:s] = getattr(self, name)[:s]
+            setattr(self, name, a)
+        for name in ("cdiag", "zu", "z1"):
+            v = np.zeros(cap)
+            v[:s] = getattr(self, name)[:s]
+            setattr(self, name, v)
+
+
+class Store:
+    """The readings of one lineage of posteriors in growing arrays (centres, shape ids, noise
+    variances, values) and a search tree over a prefix, so conditioning on a few more
+    readings does not copy all of them. Appended in place only by the posterior whose
+    ``parts`` it holds (the newest); any other gets a copy."""
+
+    def __init__(self) -> None:
+        self.parts: tuple[tuple[Readings, Index], ...] = ()
+        self.n = 0
+        self.centres, self.noise = np.zeros((0, 2)), np.zeros(0)
+        self.shapes = np.zeros(0, dtype=np.int64)
+        self.values: Array | None = np.zeros(0)
+        self.tree: tuple[int, cKDTree] | None = None
+
+    def extended(
+        self, parts: tuple[tuple[Readings, Index], ...], new: Readings, sid: Index
+    ) -> Store:
+        """The store of ``parts`` plus ``(new, sid)``: this one if it holds ``parts``."""
+        store = self
+        if self.parts is not parts:
+            store = Store()
+            for r, s in parts:
+                store = store.extended(store.parts, r, s)
+        n, k = store.n, len(new)
+        if n + k > len(store.noise):
+            cap = max(n + k, 2 * len(store.noise), 1024)
+            store._grow(cap)
+        store.centres[n : n + k] = new.footprint.centres()
+        store.shapes[n : n + k], store.noise[n : n + k] = sid, new.noise_var
+        if store.values is not None and new.values is not None:
+            store.values[n : n + k] = new.values
+        else:
+            store.values = None
+        store.parts, store.n = (*parts, (new, sid)), n + k
+        return store
+
+    def reclassify(self, tables: Tables) -> None:
+        """Shape ids for the readings stored as irregular whose shape has since a table."""
+        odd = np.flatnonzero(self.shapes[: self.n] == IRREGULAR)
+        if odd.size:
+            fp = Footprint.concat([r.footprint for r, _ in self.parts])[odd]
+            self.shapes[odd] = tables.classify(fp, register=False)
+
+    def _grow(self, cap: int) -> None:
+        n = self.n
+        for name in ("centres", "noise", "shapes", "values"):
+            a = getattr(self, name)
+            if a is not None:
+                b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype)
+                b[:n] = a[:n]
+                setattr(self, name, b)
+
+    def earlier_tree(self, s: int) -> tuple[int, cKDTree | None]:
+        """A tree over readings ``0..t-1`` for some ``t <= s`` with ``s - t <= _TREE_TAIL``."""
+        if s == 0:
+            return 0, None
+        if self.tree is None or self.tree[0] > s or s - self.tree[0] > _TREE_TAIL:
+            self.tree = (s, cKDTree(self.centres[:s]))
+        return self.tree
+
+
+@dataclass
+class MapCache:
+    """Grid blocks of the posteriors of one lineage (each conditioned on more readings than
+    the last), shared between them, so a map along a flight recomputes only what the new
+    readings change: a :class:`~fieldsense.gp.blocks.Block` per block (its factor grown by
+    the readings that enter it) when they fit in a memory budget, else the block's
+    nearest readings and terms (kept while those readings are unchanged).
+
+    Valid for a posterior whose ``parts`` extend ``parts`` (the same readings objects, so
+    the same indices name the same readings) on the same grid and block layout; ``n``
+    readings made the last map, whose terms are ``out``.
+    """
+
+    parts: tuple[tuple[Readings, Index], ...] = ()
+    layout: tuple[object, ...] = ()
+    blocks: dict[bytes, Block | tuple[Index, Array]] = field(default_factory=dict)
+    n: int = 0
+    out: Array | None = None
+    groups: tuple[list[bytes], list[Index], Array, Array] | None = None
+
+    def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
+        """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
+        true if the cached map is this one (no reading since)."""
+        prefix = len(parts) >= len(self.parts) and all(
+            a is b for a, b in zip(self.parts, parts, strict=False)
+        )
+        if not prefix or layout != self.layout:
+            self.blocks, self.n, self.out, self.groups = {}, 0, None, None
+        same = prefix and layout == self.layout and len(parts) == len(self.parts)
+        self.parts, self.layout = parts, layout
+        return same and self.out is not None
+
+
+def groups(centres: Array, side: float) -> tuple[list[bytes], list[Index], Array, Array]:
+    """Blocks of side ``side`` (m) over targets at ``centres``: names, members (indices),
+    boxes' corners."""
+    key = np.floor(centres / side).astype(np.int64)
+    _, block = np.unique(key, axis=0, return_inverse=True)
+    block = block.reshape(-1)
+    order = np.argsort(block, kind="stable")
+    members = np.split(order, np.flatnonzero(np.diff(block[order])) + 1)
+    lo = np.array([centres[g].min(axis=0) for g in members])
+    hi = np.array([centres[g].max(axis=0) for g in members])
+    return [key[g[0]].tobytes() for g in members], members, lo, hi
+
+
+def block_bytes(m: int, cells: int) -> int:
+    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``)."""
+    cap = 3 * m // 2 + max(16, 3 * m // 4)
+    return 8 * (cap * cap + 2 * cap * cells)
+
+
+__all__ = ["Block", "MapCache", "Store", "block_bytes", "entries", "groups", "keys", "nearest"]
