@@ -10,6 +10,17 @@ so earlier readings are never refactorised; ``L^-1 u`` and ``L^-1 1`` grow the s
 Each batch is factorised once (``L22``, then triangular solves only); every reading's noise
 variance is at least the stated floor of :mod:`fieldsense.gp.numerics`, and the pivots are
 checked against it.
+
+Tabulated footprints (:meth:`DensePosterior.tabled`). Eq. 7 costs ``q^2`` kernel values per
+pair of readings (``q = 72`` nodes for the default infrared sensor: 10 s for 400 x 400
+readings), so a 3,740-reading flight would take a quarter of an hour to cover. Readings of
+one footprint shape (same height, nadir) have covariances that depend on their centres'
+offset only; with ``tables`` set, the pairs of tabulated shapes are read from
+:class:`~fieldsense.gp.tables.Tables` (their error measured against the exact sum and at
+most ``tables.tol`` of the sill) and the others summed exactly. Conditioning stays exact on
+every reading: the only approximation is the tables' stated error, which the solver line
+prints. The noise floor is then ``TABLED_FLOOR * tol * sill`` (below it the tables' error,
+not the readings, would shape the factor) and the variance bound allows ``tol * sill``.
 """
 
 from __future__ import annotations
@@ -17,17 +28,26 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
 from fieldsense.gp.covariance import CovarianceModel
-from fieldsense.gp.numerics import cholesky, effective_noise
+from fieldsense.gp.numerics import JITTER, check_terms, cholesky, effective_noise, noise_floor
 from fieldsense.gp.posterior import Posterior, Summary
+from fieldsense.gp.tables import POINT, Tables, exact_pairs
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
 
 _CHUNK = 4_000_000  # kernel entries per block (32 MB)
+TABLED_TOL = 1e-3
+"""Default tolerance (relative to the sill) of the tabulated dense solver's tables: above the
+measured error of every kernel at the paper's footprint (Matern 3/2 8e-7, exponential 2.5e-4,
+spherical 3.7e-4), so none of them falls back to the exact sums."""
+TABLED_FLOOR = 0.1
+"""The tabulated solver's noise floor relative to the tables' tolerance (times the sill)."""
+Index = NDArray[np.int64]
 
 
 def footprint_covariance(model: CovarianceModel, a: Footprint, b: Footprint) -> Array:
@@ -72,18 +92,93 @@ class DensePosterior(Posterior):
     chol: Array = field(default_factory=lambda: np.zeros((0, 0)))
     zu: Array = field(default_factory=lambda: np.zeros(0))
     z1: Array = field(default_factory=lambda: np.zeros(0))
+    tables: Tables | None = None
+    shapes: Index = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    centres: Array = field(default_factory=lambda: np.zeros((0, 2)))
+
+    @classmethod
+    def tabled(
+        cls,
+        model: CovarianceModel,
+        lower: Array,
+        upper: Array,
+        *,
+        mean: float = 0.0,
+        mean_std: float = 0.0,
+        tol: float = TABLED_TOL,
+    ) -> DensePosterior:
+        """The exact-conditioning prior over ``[lower, upper]`` (m) whose footprint
+        covariances come from tables within ``tol`` of the sill (module docstring)."""
+        d_max = float(np.linalg.norm(np.asarray(upper, float) - np.asarray(lower, float)))
+        return cls(model, mean, mean_std, tables=Tables(model, 1.05 * d_max + 1e-9, tol))
+
+    # -- covariances (tabulated or summed) ---------------------------------------------------
+    def _shapes(self, fp: Footprint) -> tuple[Index, Array]:
+        """Shape ids and centres of ``fp`` (empty without tables)."""
+        if self.tables is None:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+        return self.tables.classify(fp), fp.centres()
+
+    def _cov(
+        self, a: Footprint, sa: tuple[Index, Array], b: Footprint, sb: tuple[Index, Array]
+    ) -> Array:
+        """Eq. 7 between ``a`` and ``b`` (with their :meth:`_shapes`)."""
+        if self.tables is None:
+            return footprint_covariance(self.model, a, b)
+        out, todo = self.tables.matrix(sa[0], sa[1], sb[0], sb[1])
+        if todo is not None and np.any(todo):
+            ja, jb = np.nonzero(todo)
+            out[ja, jb] = exact_pairs(self.model, a[ja], b[jb])
+        return out
+
+    def _stored(self) -> tuple[Index, Array]:
+        return self.shapes, self.centres
+
+    def _point_cov(self, xy: Array) -> Array:
+        """Eq. 6 between the readings so far and the field at points ``(p, 2)``: ``(n, p)``."""
+        if self.tables is None:
+            return point_covariance(self.model, xy, self.footprint).T
+        out = np.empty((len(self.footprint), xy.shape[0]))
+        step = max(1, _CHUNK // max(1, len(self.footprint)))
+        for s in range(0, xy.shape[0], step):
+            pts = xy[s : s + step]
+            fp = Footprint(pts[:, None, :], np.ones((pts.shape[0], 1)))
+            point = (np.full(pts.shape[0], POINT, dtype=np.int64), pts)
+            out[:, s : s + step] = self._cov(self.footprint, self._stored(), fp, point)
+        return out
+
+    def noise_floor(self) -> float:
+        if self.tables is None:
+            return noise_floor(self.model.sill)
+        return max(TABLED_FLOOR * self.tables.tol, JITTER) * self.model.sill
+
+    def _check(self, ku: Array, k1: Array, var: Array | None) -> None:
+        slack = 1e-6 if self.tables is None else max(self.tables.tol, 1e-6)
+        s = self.summary
+        check_terms(ku, k1, var, self.model.sill, s.uu, s.oo, self._fix(), slack)
+
+    def describe(self) -> str:
+        """One line naming the solver and its accuracy (printed before the work)."""
+        if self.tables is None:
+            return f"solver: dense ({self.model.name}), exact (docs/solver.md)"
+        return (
+            f"solver: dense ({self.model.name}), exact conditioning on every reading; "
+            f"footprint covariances from tables, measured error {self.tables.error:.1e} of "
+            f"the sill (at most {self.tables.tol:g}; docs/solver.md)"
+        )
 
     def condition(self, readings: Readings) -> DensePosterior:
         if len(readings) == 0:
             return self
         fp = readings.footprint
+        new = self._shapes(fp)
         u = self._residuals(readings)
         r = effective_noise(readings.noise_var, self.model.nugget, self.noise_floor())
-        c22 = footprint_covariance(self.model, fp, fp)
+        c22 = self._cov(fp, new, fp, new)
         c22[np.diag_indices_from(c22)] += r
         n = self.chol.shape[0]
         if n:
-            c12 = footprint_covariance(self.model, self.footprint, fp)
+            c12 = self._cov(self.footprint, self._stored(), fp, new)
             l21 = solve_triangular(self.chol, c12, lower=True, check_finite=False).T
             c22 -= l21 @ l21.T
         else:
@@ -110,6 +205,9 @@ class DensePosterior(Posterior):
             chol,
             np.concatenate([self.zu, zu]) if zu.size else np.zeros(0),
             np.concatenate([self.z1, z1]),
+            self.tables,
+            np.concatenate([self.shapes, new[0]]),
+            np.concatenate([self.centres, new[1]]),
         )
 
     def _whiten(self, k: Array) -> Array:
@@ -119,23 +217,31 @@ class DensePosterior(Posterior):
 
     def covariance(self, a: Footprint, b: Footprint | None = None) -> Array:
         b = a if b is None else b
-        prior = footprint_covariance(self.model, a, b)
+        sa = self._shapes(a)
+        sb = sa if b is a else self._shapes(b)
+        prior = self._cov(a, sa, b, sb)
         if not self.chol.shape[0]:
             return prior
-        wa = self._whiten(footprint_covariance(self.model, self.footprint, a))
-        wb = wa if b is a else self._whiten(footprint_covariance(self.model, self.footprint, b))
+        wa = self._whiten(self._cov(self.footprint, self._stored(), a, sa))
+        wb = wa if b is a else self._whiten(self._cov(self.footprint, self._stored(), b, sb))
         return prior - wa.T @ wb
 
     def variance(self, a: Footprint) -> Array:
-        prior = np.array(
-            [
-                footprint_covariance(self.model, a[i : i + 1], a[i : i + 1])[0, 0]
-                for i in range(len(a))
-            ]
-        )
+        sa = self._shapes(a)
+        if self.tables is None:
+            prior = np.array(
+                [
+                    footprint_covariance(self.model, a[i : i + 1], a[i : i + 1])[0, 0]
+                    for i in range(len(a))
+                ]
+            )
+        else:
+            prior, todo = self.tables.pairs(sa[0], sa[1], sa[0], sa[1])
+            if todo is not None and np.any(todo):
+                prior[todo] = exact_pairs(self.model, a[todo], a[todo])
         if not self.chol.shape[0]:
             return prior
-        wa = self._whiten(footprint_covariance(self.model, self.footprint, a))
+        wa = self._whiten(self._cov(self.footprint, self._stored(), a, sa))
         out: Array = prior - np.sum(wa * wa, axis=0)
         return out
 
@@ -144,7 +250,7 @@ class DensePosterior(Posterior):
         if not self.chol.shape[0]:
             zero = np.zeros(xy.shape[0])
             return zero, zero, prior
-        w = self._whiten(point_covariance(self.model, xy, self.footprint).T)
+        w = self._whiten(self._point_cov(xy))
         ku = w.T @ self.zu if self.summary.has_values else np.full(xy.shape[0], np.nan)
         return ku, w.T @ self.z1, prior - np.sum(w * w, axis=0)
 

@@ -159,4 +159,6 @@ def describe(post: Posterior) -> str:
             f"solver: spectral ({post.model.name}), {b.modes[0]} x {b.modes[1]} modes, "
             f"measured kernel error {b.kernel_error:.1e} of the sill (docs/solver.md)"
         )
+    if isinstance(post, DensePosterior):
+        return post.describe()
     return f"solver: dense ({post.model.name}), exact (docs/solver.md)"

@@ -42,9 +42,10 @@ from scipy import sparse
 from fieldsense._typing import Array
 from fieldsense.config import Config, from_mapping, render
 from fieldsense.geometry.area import Area
+from fieldsense.gp.dense import DensePosterior
 from fieldsense.gp.fields import GridSampler
 from fieldsense.gp.posterior import Posterior, mean_shift
-from fieldsense.gp.prior import area_from_config, model_from_config, prior_from_config
+from fieldsense.gp.prior import area_from_config, model_from_config
 from fieldsense.gp.spectral import Gain, SpectralPosterior
 from fieldsense.planning.mission import (
     fleet_readings,
@@ -56,6 +57,7 @@ from fieldsense.planning.mission import (
 from fieldsense.planning.placement import Placement
 from fieldsense.planning.planners.base import Plan
 from fieldsense.sensing.readings import Readings, sampling_matrix
+from fieldsense.study.solver import dense_means, dense_terms, study_prior
 
 PLANNER_INDEX = {"grid": 0, "entropy": 1, "mi": 2, "horizon": 3}
 STUDY_SEEDS = (
@@ -88,6 +90,8 @@ class Cell:
     m1: Array | None  # (T, M) Sigma b_1 after each step
     oo: Array | None  # (T,) 1' C^-1 1 after each step
     plans: tuple[Plan, ...] = ()  # every drone's plan ([platform] count); plan is the first
+    dense: DensePosterior | None = None  # given every reading (dense solver), else None
+    whitened: Array | None = None  # (n, cells) L^-1 K_X* (dense solver), else None
 
 
 def steps_of(cfg: Config) -> Array:
@@ -182,7 +186,7 @@ def build(text: str, static: int, planner: str, layout: int, placement: Placemen
     _BUILT.cells = built() + 1
     cfg = _config(text)
     area = area_from_config(cfg)
-    prior = prior_from_config(cfg)
+    prior = study_prior(cfg)
     s_read = static_readings(cfg, placement.poses)
     prob = problem(cfg, prior.condition(s_read))
     fleet = plan_fleet(cfg, prob, planner)
@@ -191,6 +195,10 @@ def build(text: str, static: int, planner: str, layout: int, placement: Placemen
     readings = Readings.concat([s_read, mobile])
     bounds = len(s_read) + np.searchsorted(times, steps + 1e-9, side="right")
     gains, m1, oo = _gains(prior, readings, bounds)
+    dense, whitened = None, None
+    if _batched_dense(prior):
+        assert isinstance(prior, DensePosterior)
+        dense, whitened, oo = dense_terms(prior, readings, bounds, area)
     return Cell(
         static,
         planner,
@@ -206,7 +214,14 @@ def build(text: str, static: int, planner: str, layout: int, placement: Placemen
         m1,
         oo,
         fleet.plans,
+        dense,
+        whitened,
     )
+
+
+def _batched_dense(prior: Posterior) -> bool:
+    """Whether the runs of a cell with ``prior`` take the batched dense path."""
+    return isinstance(prior, DensePosterior)
 
 
 def _gains(
@@ -311,6 +326,11 @@ def _simulate_chunk(text: str, cell: Cell, runs: NDArray[np.intp]) -> tuple[Arra
     values = cell.sampling @ fields.reshape(len(runs), -1).T + run_noise(cfg, cell, runs)
     if cell.gains is not None:
         return _filtered(cfg, cell, area, fields, values)
+    if cell.dense is not None and cell.whitened is not None and cell.oo is not None:
+        mask = score_mask(cfg, area)
+        return dense_means(
+            cfg, cell.dense, cell.whitened, cell.oo, cell.bounds, fields, values, mask
+        )
     return _generic(cfg, cell, area, fields, values)
 
 

@@ -42,6 +42,7 @@ from fieldsense.io.rasters import apply_cf
 from fieldsense.io.tables import atomic_path
 from fieldsense.study.cells import STUDY_SEEDS, config_text, layout_blocks, run_fields, steps_of
 from fieldsense.study.runner import Store, tasks_of
+from fieldsense.study.solver import describe_study
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 Z_CONFIRM = 2.0
@@ -142,6 +143,7 @@ def dataset(cfg: Config, res: Results) -> Any:
             "config": render(cfg),
             "seed": cfg.study.seed,
             "seeds": STUDY_SEEDS,
+            "solver_description": describe_study(cfg),
             "score_region": np.array(box),
             "score_region_units": "m: x_min, y_min, x_max, y_max",
         },

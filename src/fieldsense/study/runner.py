@@ -55,6 +55,7 @@ from fieldsense.study.prepared import (
     placements,
     prepare_job,
 )
+from fieldsense.study.solver import describe_study
 
 CHUNK = 25
 DIGEST = 16
@@ -250,6 +251,7 @@ def run_tasks(
     missing = placements(text, [k for k in needed if k not in stored])
     store.reused = len(stored)
     if announce and needed:
+        announce(describe_study(cfg))
         announce(
             f"study: {len(missing)} of {len(needed)} cells to prepare (plan, readings, "
             f"gains), once each, shared by the workers; {len(stored)} read back from "
