@@ -7,6 +7,11 @@
     L = [[L11, 0], [L21, L22]],  L21 = (L11^-1 C12)',  L22 = chol(C22 - L21 L21'),
 
 so earlier readings are never refactorised; ``L^-1 u`` and ``L^-1 1`` grow the same way.
+The factor is kept as row blocks ``(L21, L22)``, shared with the parent posterior: growing
+by a batch allocates its rows and merges the last two blocks while the newer is at least as
+tall (a binary counter: at most ``log2`` of the batches many blocks, and each row copied
+``log2`` times, where copying ``L`` whole would cost ``O(n^2)`` per batch); ``L^-1 k`` is
+solved block by block (forward substitution).
 Each batch is factorised once (``L22``, then triangular solves only); every reading's noise
 variance is at least the stated floor of :mod:`fieldsense.gp.numerics`, and the pivots are
 checked against it.
@@ -89,7 +94,7 @@ class DensePosterior(Posterior):
     mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     footprint: Footprint = field(default_factory=lambda: Footprint.concat([]))
-    chol: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    blocks: tuple[Block, ...] = ()
     zu: Array = field(default_factory=lambda: np.zeros(0))
     z1: Array = field(default_factory=lambda: np.zeros(0))
     tables: Tables | None = None
@@ -176,10 +181,10 @@ class DensePosterior(Posterior):
         r = effective_noise(readings.noise_var, self.model.nugget, self.noise_floor())
         c22 = self._cov(fp, new, fp, new)
         c22[np.diag_indices_from(c22)] += r
-        n = self.chol.shape[0]
+        n = len(self.z1)
         if n:
             c12 = self._cov(self.footprint, self._stored(), fp, new)
-            l21 = solve_triangular(self.chol, c12, lower=True, check_finite=False).T
+            l21 = np.ascontiguousarray(self._whiten(c12).T)
             c22 -= l21 @ l21.T
         else:
             l21 = np.zeros((len(fp), 0))
@@ -195,14 +200,13 @@ class DensePosterior(Posterior):
             summary = self.summary.add(
                 len(fp), logdet, float(zu @ zu), float(z1 @ zu), float(z1 @ z1)
             )
-        chol = np.block([[self.chol, np.zeros((n, len(fp)))], [l21, l22]])
         return DensePosterior(
             self.model,
             self.mean,
             self.mean_std,
             summary,
             Footprint.concat([self.footprint, fp]),
-            chol,
+            _grow(self.blocks, (l21, l22)),
             np.concatenate([self.zu, zu]) if zu.size else np.zeros(0),
             np.concatenate([self.z1, z1]),
             self.tables,
@@ -210,17 +214,37 @@ class DensePosterior(Posterior):
             np.concatenate([self.centres, new[1]]),
         )
 
+    @property
+    def chol(self) -> Array:
+        """The lower Cholesky factor ``L`` ``(n, n)`` of the readings' covariance (assembled
+        from the blocks: a copy)."""
+        n = len(self.z1)
+        out = np.zeros((n, n))
+        s = 0
+        for l21, l22 in self.blocks:
+            e = s + l22.shape[0]
+            out[s:e, :s], out[s:e, s:e] = l21, l22
+            s = e
+        return out
+
     def _whiten(self, k: Array) -> Array:
-        """``L^-1 k`` for cross-covariances ``k (n, m)`` with the readings."""
-        w: Array = solve_triangular(self.chol, k, lower=True, check_finite=False)
-        return w
+        """``L^-1 k`` for cross-covariances ``k (n, ...)`` with the readings, by forward
+        substitution over the batches."""
+        out = np.empty(k.shape)
+        s = 0
+        for l21, l22 in self.blocks:
+            e = s + l22.shape[0]
+            rhs = k[s:e] - l21 @ out[:s] if s else k[s:e]
+            out[s:e] = solve_triangular(l22, rhs, lower=True, check_finite=False)
+            s = e
+        return out
 
     def covariance(self, a: Footprint, b: Footprint | None = None) -> Array:
         b = a if b is None else b
         sa = self._shapes(a)
         sb = sa if b is a else self._shapes(b)
         prior = self._cov(a, sa, b, sb)
-        if not self.chol.shape[0]:
+        if not len(self.z1):
             return prior
         wa = self._whiten(self._cov(self.footprint, self._stored(), a, sa))
         wb = wa if b is a else self._whiten(self._cov(self.footprint, self._stored(), b, sb))
@@ -239,7 +263,7 @@ class DensePosterior(Posterior):
             prior, todo = self.tables.pairs(sa[0], sa[1], sa[0], sa[1])
             if todo is not None and np.any(todo):
                 prior[todo] = exact_pairs(self.model, a[todo], a[todo])
-        if not self.chol.shape[0]:
+        if not len(self.z1):
             return prior
         wa = self._whiten(self._cov(self.footprint, self._stored(), a, sa))
         out: Array = prior - np.sum(wa * wa, axis=0)
@@ -247,7 +271,7 @@ class DensePosterior(Posterior):
 
     def _point_terms(self, xy: Array) -> tuple[Array, Array, Array]:
         prior = np.full(xy.shape[0], self.model.sill)
-        if not self.chol.shape[0]:
+        if not len(self.z1):
             zero = np.zeros(xy.shape[0])
             return zero, zero, prior
         w = self._whiten(self._point_cov(xy))
@@ -258,3 +282,19 @@ class DensePosterior(Posterior):
         terms = self._point_terms(area.cells)
         ku, k1, var = (t.reshape(area.shape) for t in terms)
         return ku, k1, var
+
+
+Block = tuple[Array, Array]
+
+
+def _grow(blocks: tuple[Block, ...], new: Block) -> tuple[Block, ...]:
+    """``blocks`` with the row block ``new`` appended, the last two merged while the newer is
+    at least as tall (module docstring); the given blocks are not modified."""
+    out = [*blocks, new]
+    while len(out) >= 2 and out[-2][1].shape[0] <= out[-1][1].shape[0]:
+        (a21, a22), (b21, b22) = out[-2], out[-1]
+        ra, s = a22.shape[0], a21.shape[1]
+        l22 = np.zeros((ra + b22.shape[0], ra + b22.shape[0]))
+        l22[:ra, :ra], l22[ra:, :ra], l22[ra:, ra:] = a22, b21[:, s:], b22
+        out[-2:] = [(np.concatenate([a21, b21[:, :s]]), l22)]
+    return tuple(out)

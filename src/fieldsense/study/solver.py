@@ -34,7 +34,6 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.config import Config, from_mapping, render
@@ -146,8 +145,7 @@ def dense_terms(
         done = int(upto)
     if len(post) == 0:
         return post, np.zeros((0, area.cells.shape[0])), np.array(oo)
-    w = solve_triangular(post.chol, post._point_cov(area.cells), lower=True, check_finite=False)
-    return post, np.asarray(w, dtype=np.float64), np.array(oo)
+    return post, post._whiten(post._point_cov(area.cells)), np.array(oo)
 
 
 def dense_means(
@@ -164,7 +162,7 @@ def dense_means(
     run at once (module docstring); ``values (n, runs)`` are the runs' readings."""
     runs = fields.shape[0]
     u = values - cfg.field.mean
-    zu = solve_triangular(post.chol, u, lower=True, check_finite=False) if len(u) else u
+    zu = post._whiten(u) if len(u) else u
     z1 = post.z1
     ku = np.zeros((whitened.shape[1], runs))
     k1 = np.zeros(whitened.shape[1])
