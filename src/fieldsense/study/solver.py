@@ -96,6 +96,15 @@ def study_prior(cfg: Config) -> Posterior:
         return prior
     if dense_bytes(cfg) > DENSE_BYTES:
         return prior
+    return _tabled(render(cfg))
+
+
+@lru_cache(maxsize=2)
+def _tabled(text: str) -> DensePosterior:
+    """The tabulated dense prior of a configuration, built once per process (its tables
+    take a second or two; the cells of a study share them, and only read them: every shape
+    the study uses is registered and tabulated here, in a fixed order)."""
+    cfg = from_mapping(tomllib.loads(text))
     lo, hi = planning_extent(cfg)
     dense = DensePosterior.tabled(
         model_from_config(cfg), lo, hi, mean=cfg.field.mean, mean_std=cfg.field.mean_std
