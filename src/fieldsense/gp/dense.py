@@ -9,9 +9,10 @@
 so earlier readings are never refactorised; ``L^-1 u`` and ``L^-1 1`` grow the same way.
 The factor is kept as row blocks ``(L21, L22)``, shared with the parent posterior: growing
 by a batch allocates its rows and merges the last two blocks while the newer is at least as
-tall (a binary counter: at most ``log2`` of the batches many blocks, and each row copied
-``log2`` times, where copying ``L`` whole would cost ``O(n^2)`` per batch); ``L^-1 k`` is
-solved block by block (forward substitution).
+tall and the merged block at most 1,024 rows (a binary counter below that height: about
+``n / 1024 + log2`` of the batches many blocks, each row copied at most ``log2`` times,
+where copying ``L`` whole would cost ``O(n^2)`` per batch); ``L^-1 k`` is solved block by
+block (forward substitution).
 Each batch is factorised once (``L22``, then triangular solves only); every reading's noise
 variance is at least the stated floor of :mod:`fieldsense.gp.numerics`, and the pivots are
 checked against it.
@@ -285,13 +286,20 @@ class DensePosterior(Posterior):
 
 
 Block = tuple[Array, Array]
+_BLOCK_ROWS = 1024
+"""Tallest merged row block: merging stops there, so that growing never copies more than
+this many rows (blocks of ~1,000 rows keep the block solves' products efficient)."""
 
 
 def _grow(blocks: tuple[Block, ...], new: Block) -> tuple[Block, ...]:
     """``blocks`` with the row block ``new`` appended, the last two merged while the newer is
     at least as tall (module docstring); the given blocks are not modified."""
     out = [*blocks, new]
-    while len(out) >= 2 and out[-2][1].shape[0] <= out[-1][1].shape[0]:
+    while (
+        len(out) >= 2
+        and out[-2][1].shape[0] <= out[-1][1].shape[0]
+        and out[-2][1].shape[0] + out[-1][1].shape[0] <= _BLOCK_ROWS
+    ):
         (a21, a22), (b21, b22) = out[-2], out[-1]
         ra, s = a22.shape[0], a21.shape[1]
         l22 = np.zeros((ra + b22.shape[0], ra + b22.shape[0]))
