@@ -74,7 +74,7 @@ def _values(cfg: Config, cell: Cell, runs: np.ndarray) -> tuple[np.ndarray, np.n
 def test_rough_kernels_take_the_dense_solver_when_it_fits() -> None:
     """``auto``: tabulated dense for the rough kernels, spectral for the Gaussian, the
     nearest-neighbour solver when the dense memory exceeds the cap or when asked for."""
-    for name in ("matern32", "exponential", "spherical"):
+    for name in ("matern32", "exponential", "spherical", "matern52"):
         prior = study_prior(_cfg(model=name))
         assert isinstance(prior, DensePosterior)
         assert prior.tables is not None

@@ -231,7 +231,10 @@ class DensePosterior(Posterior):
     def _whiten(self, k: Array) -> Array:
         """``L^-1 k`` for cross-covariances ``k (n, ...)`` with the readings, by forward
         substitution over the batches."""
-        out = np.empty(k.shape)
+        if len(self.blocks) == 1:
+            one: Array = solve_triangular(self.blocks[0][1], k, lower=True, check_finite=False)
+            return one
+        out = np.empty(k.shape, order="F")  # as LAPACK returns it (sums along axis 0 pairwise)
         s = 0
         for l21, l22 in self.blocks:
             e = s + l22.shape[0]
