@@ -49,8 +49,8 @@ from fieldsense.sensing.sensors import Footprint
 _CHUNK = 4_000_000  # kernel entries per block (32 MB)
 TABLED_TOL = 1e-3
 """Default tolerance (relative to the sill) of the tabulated dense solver's tables: above the
-measured error of every kernel at the paper's footprint (Matern 3/2 8e-7, exponential 2.5e-4,
-spherical 3.7e-4), so none of them falls back to the exact sums."""
+measured error of every kernel at the paper's footprint (Matern 3/2 8.2e-7, exponential 2.8e-4,
+spherical 4.2e-4), so none of them falls back to the exact sums."""
 TABLED_FLOOR = 0.1
 """The tabulated solver's noise floor relative to the tables' tolerance (times the sill)."""
 Index = NDArray[np.int64]
