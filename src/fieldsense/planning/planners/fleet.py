@@ -36,7 +36,7 @@ from fieldsense.errors import InputError
 from fieldsense.geometry.poses import Poses
 from fieldsense.planning.information import best
 from fieldsense.planning.planners.base import Plan, Problem
-from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
+from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings, greedy_gain
 from fieldsense.planning.planners.grid import fit_lattice
 from fieldsense.sensing.readings import Readings, observe
 from fieldsense.sensing.sensors import Sensor
@@ -145,8 +145,8 @@ class FleetGreedy:
         if self.criterion == "mi" and problem.lattice is None:
             raise ValueError("the MI planner needs the problem's candidate lattice")
         post = problem.prior
-        mi = self.criterion == "mi"
-        post_all = post.condition(problem.lattice.readings) if problem.lattice else post
+        lattice = problem.lattice
+        post_all = post.condition(lattice.readings) if self.criterion == "mi" and lattice else None
         k = len(starts)
         here = [np.array(s, dtype=float) for s in starts]
         points: list[list[Array]] = [[h] for h in here]
@@ -164,12 +164,12 @@ class FleetGreedy:
                 else:
                     cand, holds = here[i][None, :], holds + 1
                 probe = observe(problem.sensor, Poses.nadir(cand, p.height))
-                gain = single._score(post, post_all, probe, problem)
+                gain = greedy_gain(post, post_all, probe, lattice)
                 c = best(gain)
                 nxt[i] = cand[c]
                 flown = _segment_readings(problem, here[i], nxt[i], t, step)
                 post = post.condition(flown)
-                if mi:
+                if post_all is not None:
                     post_all = post_all.condition(flown)
                 gains[i].append(float(gain[c]))
                 made += 1

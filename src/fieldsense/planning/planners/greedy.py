@@ -25,7 +25,7 @@ import numpy as np
 from fieldsense._typing import Array, Progress
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.posterior import Posterior
-from fieldsense.planning.information import best, entropy_gain, mi_gain
+from fieldsense.planning.information import Lattice, best, entropy_gain, mi_gain
 from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.sensing.readings import Readings, observe
 
@@ -49,44 +49,18 @@ class GreedyPlanner:
     ) -> Plan:
         """The greedy path; ``visit(t, posterior)`` (if given) after each decision, with the
         posterior given every reading up to ``t`` (s)."""
-        p = problem.platform
-        if self.criterion == "mi" and problem.lattice is None:
+        lattice = problem.lattice
+        if self.criterion == "mi" and lattice is None:
             raise ValueError("the MI planner needs the problem's candidate lattice")
-        post = problem.prior
-        post_all = post.condition(problem.lattice.readings) if problem.lattice else post
-        here = np.array(p.start, dtype=float)
-        times, points, gains = [0.0], [here], []
-        t = 0.0
-        decisions = math.ceil(p.budget_s / p.decision_period_s - 1e-9)
-        while t < p.budget_s - 1e-9:
-            step = min(p.decision_period_s, p.budget_s - t)
-            cand = self.candidates(problem, here, p.speed * step)
-            readings = observe(problem.sensor, Poses.nadir(cand, p.height))
-            gain = self._score(post, post_all, readings, problem)
-            k = best(gain)
-            nxt = cand[k]
-            flown = _segment_readings(problem, here, nxt, t, step)
-            post = post.condition(flown)
-            if self.criterion == "mi":
-                post_all = post_all.condition(flown)
-            t += step
-            here = nxt
-            times.append(t)
-            points.append(nxt)
-            gains.append(float(gain[k]))
-            if visit is not None:
-                visit(t, post)
-            if progress is not None:
-                progress(min(len(gains), decisions), decisions)
-        path = np.column_stack([np.array(points), np.full(len(points), p.height)])
-        return Plan(np.array(times), path, np.array(gains), self.name)
 
-    def _score(
-        self, post: Posterior, post_all: Posterior, readings: Readings, problem: Problem
-    ) -> Array:
-        if self.criterion == "entropy" or problem.lattice is None:
-            return entropy_gain(post, readings)
-        return mi_gain(post, post_all, readings, problem.lattice)
+        def gains(
+            post: Posterior, post_all: Posterior | None, _here: Array, cand: Array, _left: int
+        ) -> Array:
+            return greedy_gain(post, post_all, _nadir(problem, cand), lattice)
+
+        mi = self.criterion == "mi" and lattice is not None
+        post_all = problem.prior.condition(lattice.readings) if mi and lattice else None  # S
+        return fly(problem, gains, post_all, self.name, progress, visit)
 
     @staticmethod
     def candidates(problem: Problem, here: Array, radius: float) -> Array:
@@ -104,6 +78,68 @@ class GreedyPlanner:
         return np.unique(np.clip(pts, lo, hi), axis=0)
 
 
+Score = Callable[[Posterior, "Posterior | None", Array, Array, int], Array]
+"""A decision's scores: ``(posterior, posterior given the lattice too or None, here (2,),
+candidate positions (k, 2), decisions left)`` to one score per candidate (m, nats)."""
+
+
+def fly(
+    problem: Problem,
+    score: Score,
+    post_all: Posterior | None,
+    name: str,
+    progress: Progress | None = None,
+    visit: Callable[[float, Posterior], None] | None = None,
+) -> Plan:
+    """The decision loop of the greedy planners and receding-horizon MI: each period, score
+    the candidate moves (:meth:`GreedyPlanner.candidates`), fly straight to the best (ties
+    to the first), and condition the posterior, and ``post_all`` if given (the posterior
+    given every lattice reading too), on the readings taken along the way."""
+    p = problem.platform
+    post = problem.prior
+    here = np.array(p.start, dtype=float)
+    times, points, gains = [0.0], [here], []
+    t = 0.0
+    decisions = math.ceil(p.budget_s / p.decision_period_s - 1e-9)
+    while t < p.budget_s - 1e-9:
+        step = min(p.decision_period_s, p.budget_s - t)
+        left = math.ceil((p.budget_s - t) / p.decision_period_s - 1e-9)
+        cand = GreedyPlanner.candidates(problem, here, p.speed * step)
+        gain = score(post, post_all, here, cand, left)
+        k = best(gain)
+        nxt = cand[k]
+        flown = _segment_readings(problem, here, nxt, t, step)
+        post = post.condition(flown)
+        if post_all is not None:
+            post_all = post_all.condition(flown)
+        t += step
+        here = nxt
+        times.append(t)
+        points.append(nxt)
+        gains.append(float(gain[k]))
+        if visit is not None:
+            visit(t, post)
+        if progress is not None:
+            progress(min(len(gains), decisions), decisions)
+    path = np.column_stack([np.array(points), np.full(len(points), p.height)])
+    return Plan(np.array(times), path, np.array(gains), name)
+
+
+def greedy_gain(
+    post: Posterior, post_all: Posterior | None, readings: Readings, lattice: Lattice | None
+) -> Array:
+    """Greedy MI's gain of each reading given ``post_all`` (the posterior given every
+    lattice reading too), or entropy's when there is none (nats)."""
+    if post_all is None or lattice is None:
+        return entropy_gain(post, readings)
+    return mi_gain(post, post_all, readings, lattice)
+
+
+def _nadir(problem: Problem, xy: Array) -> Readings:
+    """One nadir reading at each position ``(k, 2)`` (m) at the platform's height."""
+    return observe(problem.sensor, Poses.nadir(xy, problem.platform.height))
+
+
 def _segment_readings(
     problem: Problem, start: Array, end: Array, t0: float, step: float
 ) -> Readings:
@@ -113,5 +149,4 @@ def _segment_readings(
     k1 = int(np.floor((t0 + step) * rate + 1e-9))
     times = np.arange(k0, k1 + 1) / rate
     frac = ((times - t0) / step)[:, None]
-    xy = start + frac * (end - start)
-    return observe(problem.sensor, Poses.nadir(xy, problem.platform.height))
+    return _nadir(problem, start + frac * (end - start))

@@ -30,7 +30,6 @@ cost stays one MI evaluation of ``horizon x candidates`` readings per decision.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -39,9 +38,9 @@ import numpy as np
 from fieldsense._typing import Array, Progress
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.posterior import Posterior
-from fieldsense.planning.information import best, mi_gain
+from fieldsense.planning.information import mi_gain
 from fieldsense.planning.planners.base import Plan, Problem
-from fieldsense.planning.planners.greedy import GreedyPlanner, _segment_readings
+from fieldsense.planning.planners.greedy import fly
 from fieldsense.sensing.readings import observe
 
 
@@ -69,39 +68,21 @@ class HorizonPlanner:
     ) -> Plan:
         """The path; ``visit(t, posterior)`` (if given) after each decision, with the
         posterior given every reading up to ``t`` (s)."""
-        p = problem.platform
-        if problem.lattice is None:
+        lattice = problem.lattice
+        if lattice is None:
             raise ValueError("the horizon planner needs the problem's candidate lattice")
         depth = problem.planner.horizon if self.horizon is None else self.horizon
-        post = problem.prior
-        post_all = post.condition(problem.lattice.readings)
-        here = np.array(p.start, dtype=float)
-        times, points, gains = [0.0], [here], []
-        t = 0.0
-        decisions = math.ceil(p.budget_s / p.decision_period_s - 1e-9)
-        while t < p.budget_s - 1e-9:
-            step = min(p.decision_period_s, p.budget_s - t)
-            left = math.ceil((p.budget_s - t) / p.decision_period_s - 1e-9)
-            cand = GreedyPlanner.candidates(problem, here, p.speed * step)
+
+        def rates(
+            post: Posterior, post_all: Posterior | None, here: Array, cand: Array, left: int
+        ) -> Array:
+            assert post_all is not None
             pts, owner = self.segments(problem, here, cand, min(depth, left))
-            readings = observe(problem.sensor, Poses.nadir(pts, p.height))
-            score = segment_rates(mi_gain(post, post_all, readings, problem.lattice), owner)
-            k = best(score)
-            nxt = cand[k]
-            flown = _segment_readings(problem, here, nxt, t, step)
-            post = post.condition(flown)
-            post_all = post_all.condition(flown)
-            t += step
-            here = nxt
-            times.append(t)
-            points.append(nxt)
-            gains.append(float(score[k]))
-            if visit is not None:
-                visit(t, post)
-            if progress is not None:
-                progress(min(len(gains), decisions), decisions)
-        path = np.column_stack([np.array(points), np.full(len(points), p.height)])
-        return Plan(np.array(times), path, np.array(gains), self.name)
+            readings = observe(problem.sensor, Poses.nadir(pts, problem.platform.height))
+            return segment_rates(mi_gain(post, post_all, readings, lattice), owner)
+
+        post_all = problem.prior.condition(lattice.readings)
+        return fly(problem, rates, post_all, self.name, progress, visit)
 
     @staticmethod
     def segments(problem: Problem, here: Array, cand: Array, depth: int) -> tuple[Array, Array]:
