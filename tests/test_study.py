@@ -13,29 +13,16 @@ import numpy as np
 import pytest
 import xarray as xr
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fieldsense.cli.main import main
 from fieldsense.config import load
 from fieldsense.gp.prior import area_from_config
 from fieldsense.study.cells import _filtered, _generic, config_text, prepare, run_fields, run_noise
 from fieldsense.study.runner import CHUNK
+from studies import small_study
 
 # A small study with the paper's physics: 2 x 2 m, 10 s of flight at 5 Hz, 0 and 3 nodes.
-SMALL = """
-[area]
-size = [2.0, 2.0]
-resolution = 0.1
-flight_region = [[0.3, 0.3], [1.7, 1.7]]
-[platform]
-start = [1.0, 1.0]
-budget_s = 10.0
-[sensor]
-rate_hz = 5.0
-[static]
-candidate_spacing = 0.25
-[study]
-runs = 30
-static_counts = [0, 3]
-"""
+SMALL = small_study()
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 import tomllib
 from pathlib import Path
 
@@ -14,26 +15,13 @@ from fieldsense.study.cells import cell_layout, config_text, lattice_shift, layo
 from fieldsense.study.report import collect
 from fieldsense.study.runner import run_task, run_tasks, tasks_of
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from studies import small_study
+
 # test_study.py's small study (2 x 2 m, 10 s at 5 Hz, 0 and 3 nodes) with two static
 # layouts: without nodes the grid and entropy cells do not depend on the layout, MI's does
 # (its quadrature lattice is re-drawn per layout); with 3 nodes every planner's does
-SMALL = """
-[area]
-size = [2.0, 2.0]
-resolution = 0.1
-flight_region = [[0.3, 0.3], [1.7, 1.7]]
-[platform]
-start = [1.0, 1.0]
-budget_s = 10.0
-[sensor]
-rate_hz = 5.0
-[static]
-candidate_spacing = 0.25
-[study]
-runs = 30
-static_counts = [0, 3]
-layouts = 2
-"""
+SMALL = small_study(extra="layouts = 2\n")
 RUNS = 30
 CELLS = 2 + 1 * 2 + 3 * 2
 
@@ -123,19 +111,22 @@ def test_layouts_redraw_mi_lattice_but_not_the_other_planners_cells(cfg: Config)
 
 def test_a_folder_of_the_previous_layout_scheme_is_refused(cfg: Config, tmp_path: Path) -> None:
     """A folder keyed as before layouts shifted MI's lattice (the configuration's SHA-256
-    alone) holds other numbers for the same configuration with several layouts: refused.
-    With one layout nothing changed, and the key is as before (old folders resume)."""
+    alone) may hold other numbers for the same configuration: refused, with one layout
+    and with several. The key covers the seed scheme."""
     import hashlib
     import json
 
     from fieldsense.errors import InputError
+    from fieldsense.study.cells import STUDY_SEEDS
     from fieldsense.study.runner import Store
 
-    text = config_text(cfg)
-    old = {"config_sha256": hashlib.sha256(text.encode()).hexdigest()}
-    (tmp_path / "parts").mkdir()
-    (tmp_path / "parts" / "manifest.json").write_text(json.dumps(old))
-    with pytest.raises(InputError, match="another configuration"):
-        Store(tmp_path, text)
-    one = config_text(cfg.with_values(study={"layouts": 1}))
-    assert Store(tmp_path / "one", one).key == hashlib.sha256(one.encode()).hexdigest()
+    for layouts in (1, 2):
+        text = config_text(cfg.with_values(study={"layouts": layouts}))
+        folder = tmp_path / f"l{layouts}"
+        old = {"config_sha256": hashlib.sha256(text.encode()).hexdigest()}
+        (folder / "parts").mkdir(parents=True)
+        (folder / "parts" / "manifest.json").write_text(json.dumps(old))
+        with pytest.raises(InputError, match="another configuration"):
+            Store(folder, text)
+        new = hashlib.sha256(f"{text}\n{STUDY_SEEDS}".encode()).hexdigest()
+        assert Store(tmp_path / f"new{layouts}", text).key == new

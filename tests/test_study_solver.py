@@ -10,6 +10,7 @@ scikit-learn in test_posterior.py).
 from __future__ import annotations
 
 import math
+import sys
 import tomllib
 from pathlib import Path
 
@@ -17,6 +18,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fieldsense.cli.main import main
 from fieldsense.config import Config, from_mapping, load
 from fieldsense.gp.dense import DensePosterior, footprint_covariance, point_covariance
@@ -34,26 +36,10 @@ from fieldsense.study.cells import (
     run_noise,
 )
 from fieldsense.study.solver import DENSE_BYTES, dense_bytes, describe_study, study_prior
+from studies import small_study
 
 # tests/test_study.py's small study (2 x 2 m, 10 s at 5 Hz, 0 and 3 nodes) under a rough kernel
-SMALL = """
-[area]
-size = [2.0, 2.0]
-resolution = 0.1
-flight_region = [[0.3, 0.3], [1.7, 1.7]]
-[platform]
-start = [1.0, 1.0]
-budget_s = 10.0
-[sensor]
-rate_hz = 5.0
-[static]
-candidate_spacing = 0.25
-[study]
-runs = 30
-static_counts = [0, 3]
-[field]
-model = "matern32"
-"""
+SMALL = small_study(extra='[field]\nmodel = "matern32"\n')
 
 
 def _cfg(**field: object) -> Config:

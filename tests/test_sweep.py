@@ -2,31 +2,19 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import xarray as xr
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fieldsense.cli.main import main
+from studies import small_study
 
 # The small study of tests/test_study.py, fewer runs and one static count.
-SMALL = """
-[area]
-size = [2.0, 2.0]
-resolution = 0.1
-flight_region = [[0.3, 0.3], [1.7, 1.7]]
-[platform]
-start = [1.0, 1.0]
-budget_s = 10.0
-[sensor]
-rate_hz = 5.0
-[static]
-candidate_spacing = 0.25
-[study]
-runs = 3
-static_counts = [2]
-"""
+SMALL = small_study(runs=3, static_counts="[2]")
 
 
 def _write(tmp_path: Path, name: str, text: str) -> Path:

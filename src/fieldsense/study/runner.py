@@ -132,12 +132,10 @@ class Store:
 
     def __init__(self, out: Path, text: str) -> None:
         self.dir = out / "parts"
-        # with several layouts, the seed scheme too: since layouts shift MI's lattice, the
-        # same configuration computes other numbers, and an older folder must not resume
-        layouts = cell_config(text).study.layouts > 1
-        self.key = hashlib.sha256(
-            (f"{text}\n{STUDY_SEEDS}" if layouts else text).encode()
-        ).hexdigest()
+        # the seed scheme too: when it changes (as when layouts began to shift MI's
+        # lattice), the same configuration computes other numbers, and an older folder
+        # must not be resumed
+        self.key = hashlib.sha256(f"{text}\n{STUDY_SEEDS}".encode()).hexdigest()
         self.damaged: list[Path] = []
         self.prepared = 0  # cells prepared by the last run_tasks, in whichever process
         self.reused = 0  # cells it read back from the folder
