@@ -39,6 +39,7 @@ def make_lattice(
     nugget: float = 0.0,
     scale: float | None = None,
     shift: tuple[float, float] = (0.0, 0.0),
+    quadrature: float | None = None,
 ) -> Lattice:
     """The MI criterion's candidate readings: nadir poses at ``height`` on the lattice.
 
@@ -60,11 +61,12 @@ def make_lattice(
     ``1 - u`` cells wide), their points at their centres and their readings' noise
     following their areas, so the cells still tile the area and MI stays within the
     quadrature's error (0.7 % at the edges, tests/test_information.py). A study re-draws
-    it per block of runs (``[study] layouts``).
+    it per block of runs (``[study] layouts``). ``quadrature`` (m) lays the lattice at
+    another spacing, to measure the quadrature (``benchmarks/mi_quadrature_paths.py``).
     """
     radius = sensor.footprint_radius(height)
     rho = scale if scale is not None else radius
-    quad = rho if rho > 0 else spacing
+    quad = quadrature if quadrature is not None else rho if rho > 0 else spacing
     nx, ny = lattice_shape(area, quad)
     if not all(-0.5 <= u <= 0.5 for u in shift):
         raise ValueError(f"lattice shift {shift} is not within half a cell")
