@@ -1,13 +1,14 @@
 """Planning time of the horizon planner against the planners it plans itself.
 
 Run: ``.venv/bin/python benchmarks/bench_horizon.py [--repeats N] [--threads N]
-[--static C] [--horizon H]``. Plans the default 120 s flight (31 Hz, 16 candidates, the
-default arena and MI lattice) after ``C`` static nodes placed by greedy MI, and prints the
-median wall time of ``N`` plans per planner (after one warm-up plan of the grid): the grid,
-greedy entropy, greedy MI, receding-horizon MI with ``H`` (when ``H > 1``) and the horizon
-planner, which plans all of these and its splices. BLAS threads are pinned and printed, and
-the machine's load average before and after. The issue asks for a 120 s flight planned "in
-seconds"; the figure says whether it is.
+[--static C] [--horizon H] [--planner-threads T[,T...]]``. Plans the default 120 s flight
+(31 Hz, 16 candidates, the default arena and MI lattice) after ``C`` static nodes placed by
+greedy MI, and prints the median wall time (and CPU time) of ``N`` plans per planner (after
+one warm-up plan of the grid): the grid, greedy entropy, greedy MI, receding-horizon MI with
+``H`` (when ``H > 1``) and the horizon planner, which plans all of these and its splices,
+with each of the thread counts ``T`` (default: 1 and its default, one per core up to four).
+BLAS threads are pinned and printed, and the machine's load average before and after. The
+issue asks for a 120 s flight planned "in seconds"; the figure says whether it is.
 """
 
 from __future__ import annotations
@@ -27,14 +28,16 @@ from fieldsense.planning.planners.hedge import HedgePlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
 
 
-def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, list[float]]:
-    """Median wall time (s) of ``repeats`` calls, and every call's time."""
-    times = []
+def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, list[float], float]:
+    """Median wall time (s) of ``repeats`` calls, every call's time, and the median CPU time
+    (s) of the process, all its threads."""
+    times, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times), times
+        cpu.append(time.process_time() - c)
+    return statistics.median(times), times, statistics.median(cpu)
 
 
 def _problem(cfg: Config, static: int) -> Problem:
@@ -44,12 +47,21 @@ def _problem(cfg: Config, static: int) -> Problem:
     return problem(cfg, prior)
 
 
+def _ints(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v.strip()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     parser.add_argument("--static", type=int, default=0, help="static nodes (default 0)")
     parser.add_argument("--horizon", type=int, default=None, help="default: [planner] horizon")
+    parser.add_argument(
+        "--planner-threads",
+        default=None,
+        help="the horizon planner's thread counts, comma-separated (default: 1 and its own)",
+    )
     args = parser.parse_args()
     from threadpoolctl import threadpool_info, threadpool_limits
 
@@ -66,13 +78,17 @@ def main() -> None:
         ]
         if depth > 1:
             planners.append((f"receding-horizon MI (H = {depth})", HorizonPlanner(depth)))
-        planners.append((f"horizon (H = {depth})", HedgePlanner(depth)))
+        own = HedgePlanner(depth).thread_count(prob)
+        counts = [1, own] if args.planner_threads is None else _ints(args.planner_threads)
+        for n in dict.fromkeys(counts):
+            planners.append((f"horizon (H = {depth}, {n} threads)", HedgePlanner(depth, n)))
         make_planner("grid").plan(prob)  # warm-up
         for name, planner in planners:
-            med, times = median_time(partial(planner.plan, prob), args.repeats)
+            med, times, cpu = median_time(partial(planner.plan, prob), args.repeats)
             print(
                 f"{name}: 120 s flight with {args.static} static nodes planned in median "
-                f"{med:.2f} s over {len(times)} runs ({', '.join(f'{t:.2f}' for t in times)})"
+                f"{med:.2f} s ({cpu:.2f} s CPU) over {len(times)} runs "
+                f"({', '.join(f'{t:.2f}' for t in times)})"
             )
         print(f"load average after: {os.getloadavg()[0]:.1f} (1 min)")
 

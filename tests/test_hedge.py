@@ -4,6 +4,7 @@ a dense posterior built from the definition, its choice, its splices and its riv
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -141,3 +142,26 @@ def test_the_rivals_are_the_other_planners_plans() -> None:
 def test_a_horizon_below_one_is_refused() -> None:
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         HedgePlanner(0)
+
+
+def test_the_plan_is_the_same_in_one_thread_as_in_several(
+    small: tuple[Problem, list[Candidate]],
+) -> None:
+    prob, cands = small  # planned with the default threads (one per core, at most four)
+    assert HedgePlanner().thread_count(prob) == min(4, len(os.sched_getaffinity(0)))
+    alone = HedgePlanner(threads=1).candidates(prob)
+    three = HedgePlanner(threads=3).candidates(prob)
+    for other in (alone, three):
+        assert [c.label for c in other] == [c.label for c in cands]
+        for a, b in zip(other, cands, strict=True):
+            assert a.score == b.score and a.exact == b.exact
+            np.testing.assert_array_equal(a.plan.path, b.plan.path)
+            np.testing.assert_array_equal(a.curve, b.curve)
+
+
+def test_other_solvers_plan_in_one_thread() -> None:
+    dense = SMALL.with_values(solver={"method": "dense"})
+    prob = problem(dense, prior_from_config(dense))
+    assert HedgePlanner(threads=4).thread_count(prob) == 1
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        HedgePlanner(threads=0)

@@ -28,6 +28,13 @@ same information per metre of path, an approximation), and the ``CONFIRM`` best 
 are then evaluated exactly; only exactly evaluated candidates can be flown, so the flown
 plan's score is exact and at most the best rival's (every rival's score is >= 1).
 
+The rivals are planned concurrently, and so are the splices of each base, in ``threads``
+threads (by default one per core, at most four; one BLAS thread each, through threadpoolctl
+where it is installed) under the spectral solver: each is deterministic and independent of
+the others, so the plan does not depend on the thread count (tested); the numerical work
+runs in BLAS and numpy, which release the interpreter's lock. Other solvers plan in one
+thread (their covariance tables grow as readings come).
+
 Every candidate keeps the speed, budget and flight region: the rivals do, a splice's prefix
 is a rival's, and its continuation is the grid planner's from the prefix's end with the
 budget left. The expected curve is exact for the known mean; with ``[field] mean_std > 0``
@@ -38,6 +45,10 @@ RMSE of one field.
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -45,6 +56,7 @@ from numpy.typing import NDArray
 
 from fieldsense._typing import Array, Progress
 from fieldsense.gp.posterior import Posterior
+from fieldsense.gp.spectral import SpectralPosterior
 from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
@@ -56,6 +68,8 @@ SCREEN_EVERY = 5
 """... and at every ``SCREEN_EVERY``-th decision time only (the end of the budget kept)."""
 CONFIRM = 3
 """Screened splices evaluated exactly before the choice."""
+MAX_THREADS = 4
+"""At most this many threads by default: there are four rivals."""
 SWITCHES = (0.5, 0.7, 0.9)
 """Switch times of the splices, as fractions of the budget."""
 FRACTIONS = (0.0, 0.3)
@@ -150,14 +164,29 @@ class HedgePlanner:
     ``None``: the problem's ``[planner] horizon``; 1 is greedy MI alone)."""
 
     horizon: int | None = None
+    threads: int | None = None
+    """Threads planning the rivals and splices (``None``: one per core, at most
+    ``MAX_THREADS``); the plan is the same whatever the count."""
 
     def __post_init__(self) -> None:
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
 
     @property
     def name(self) -> str:
         return "horizon"
+
+    def thread_count(self, problem: Problem) -> int:
+        """The threads this planner uses for ``problem``: ``threads``, or one per core up to
+        ``MAX_THREADS``; one unless the prior is spectral (the other solvers' covariance
+        tables grow as readings come, which is not safe across threads)."""
+        if not isinstance(problem.prior, SpectralPosterior):
+            return 1
+        if self.threads is not None:
+            return self.threads
+        return max(1, min(MAX_THREADS, len(os.sched_getaffinity(0))))
 
     def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
         chosen = self.candidates(problem, progress)[0]
@@ -185,28 +214,56 @@ class HedgePlanner:
             greedy.append((f"receding MI (H = {depth})", HorizonPlanner(depth)))
         total = len(greedy) * (len(times) - 1) + 1
         count = [0]
+        lock = threading.Lock()
 
         def tick(_: int, __: int) -> None:
-            count[0] += 1
-            if progress is not None:
-                progress(min(count[0], total - 1), total)
+            with lock:
+                count[0] += 1
+                if progress is not None:
+                    progress(min(count[0], total - 1), total)
 
-        rivals, records = [], []
-        for label, planner in greedy:
+        def rival(planner: GreedyPlanner | HorizonPlanner) -> tuple[Plan, _Recorder]:
             rec = _Recorder(expected, switches, [expected.rmse(problem.prior)])
-            plan = planner.plan(problem, tick, visit=rec)
-            rivals.append(Candidate(drop_still_legs(plan), np.array(rec.curve), label))
-            records.append(rec)
-        grid = drop_still_legs(GridPlanner().plan(problem))
-        rivals.insert(2, Candidate(grid, expected.curve(grid, times, problem.prior, 0.0), "grid"))
-        best = np.min([c.curve for c in rivals[:3]], axis=0)
-        for c in rivals:
-            c.score = worst_ratio(c.curve, best)
-        bases = [c for c in rivals if c.label != "grid"]
-        splices = _splices(problem, expected, times, best, bases, records)
+            return drop_still_legs(planner.plan(problem, tick, visit=rec)), rec
+
+        def grid() -> Candidate:
+            plan = drop_still_legs(GridPlanner().plan(problem))
+            return Candidate(plan, expected.curve(plan, times, problem.prior, 0.0), "grid")
+
+        threads = self.thread_count(problem)
+        with ThreadPoolExecutor(threads) as pool, _blas_pinned(threads > 1):
+            # the longest first (receding MI, then greedy MI), so that the threads end together
+            order = [2, 0, 1] if len(greedy) > 2 else [0, 1]
+            futures = {i: pool.submit(rival, greedy[i][1]) for i in order}
+            gridded = pool.submit(grid)
+            results = [futures[i].result() for i in range(len(greedy))]
+            rivals = [
+                Candidate(plan, np.array(rec.curve), label)
+                for (label, _), (plan, rec) in zip(greedy, results, strict=True)
+            ]
+            records = [rec for _, rec in results]
+            rivals.insert(2, gridded.result())
+            best = np.min([c.curve for c in rivals[:3]], axis=0)
+            for c in rivals:
+                c.score = worst_ratio(c.curve, best)
+            bases = [c for c in rivals if c.label != "grid"]
+            splices = _splices(problem, expected, times, best, bases, records, pool)
         if progress is not None:
             progress(total, total)
         return sorted(rivals + splices, key=lambda c: c.score)  # stable: ties keep the order
+
+
+def _blas_pinned(pin: bool) -> AbstractContextManager[object]:
+    """One BLAS thread while ``pin`` (threads of our own already share the cores), where
+    threadpoolctl is installed; otherwise nothing."""
+    if pin:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # pragma: no cover - the distributed extra brings it
+            return nullcontext()
+        limits: AbstractContextManager[object] = threadpool_limits(1)
+        return limits
+    return nullcontext()
 
 
 def _splices(
@@ -216,11 +273,14 @@ def _splices(
     best: Array,
     bases: list[Candidate],
     records: list[_Recorder],
+    pool: ThreadPoolExecutor,
 ) -> list[Candidate]:
-    """Every splice of ``bases``: screened, and the ``CONFIRM`` best evaluated exactly (the
-    others' scores are then set to infinity: they are never flown)."""
-    out: list[Candidate] = []
-    for b, (base, rec) in enumerate(zip(bases, records, strict=True)):
+    """Every splice of ``bases`` (screened, a base per task in ``pool``), and the
+    ``CONFIRM`` best evaluated exactly (the others' scores are then set to infinity: they are
+    never flown)."""
+
+    def screened(b: int) -> list[Candidate]:
+        base, rec, out = bases[b], records[b], []
         for s, post in rec.states.items():
             k = int(np.searchsorted(times, s + 1e-9))
             for f in FRACTIONS:
@@ -234,7 +294,9 @@ def _splices(
                 label = f"{base.label} to {s:g} s, then cover f = {f:g}"
                 score = worst_ratio(curve, best_at)
                 out.append(Candidate(plan, curve, label, score, b, s, False))
-    for c in sorted(out, key=lambda c: c.score)[:CONFIRM]:
+        return out
+
+    def confirm(c: Candidate) -> None:
         assert c.base is not None
         assert c.switch is not None
         k = int(np.searchsorted(times, c.switch + 1e-9))
@@ -242,6 +304,9 @@ def _splices(
         rest = expected.curve(c.plan, times[k:], post, c.switch)
         c.curve = np.concatenate([bases[c.base].curve[:k], rest])
         c.score, c.exact = worst_ratio(c.curve, best), True
+
+    out = [c for cs in pool.map(screened, range(len(bases))) for c in cs]
+    list(pool.map(confirm, sorted(out, key=lambda c: c.score)[:CONFIRM]))
     for c in out:
         if not c.exact:
             c.score = math.inf
