@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import pytest
 from fieldsense.errors import InputError
 from fieldsense.io.guard import guarded, unit_quaternions
 from fieldsense.io.logs import read_log
+from fieldsense.io.logs.align import ned_frd_to_enu_flu
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import logbuilders as lb
@@ -134,3 +136,15 @@ def test_the_ulog_loop_input_does_hang_pyulog(tmp_path: Path) -> None:
     code = f"import io; from pyulog import ULog; ULog(io.BytesIO(open({str(path)!r}, 'rb').read()))"
     with pytest.raises(subprocess.TimeoutExpired):
         subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=3)
+
+
+def test_ulog_attitudes_are_made_unit_without_overflow() -> None:
+    """Oracle: the same conversion of the same rotation given as a unit quaternion; before,
+    the norm of a 1e215 row overflowed (a RuntimeWarning) and the row was lost."""
+    h = np.sqrt(0.5)
+    q = np.array([[1e215, 0.0, 0.0, 1e215], [0.0, 0.0, 0.0, 0.0], [np.inf, 0.0, 0.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = ned_frd_to_enu_flu(q)
+    np.testing.assert_allclose(out[0], ned_frd_to_enu_flu(np.array([[h, 0.0, 0.0, h]]))[0])
+    assert np.isnan(out[1:]).all()

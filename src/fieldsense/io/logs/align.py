@@ -186,8 +186,11 @@ class LogReport:
 
 
 def ned_to_enu(p: Array) -> Array:
-    """East-north-up positions ``(n, 3)`` of north-east-down ones ``(n, 3)``."""
-    return np.asarray(np.asarray(p, dtype=float) @ T_ENU_NED.T, dtype=np.float64)
+    """East-north-up positions ``(n, 3)`` of north-east-down ones ``(n, 3)``: ``T_ENU_NED``
+    applied as the permutation and sign it is (no ``inf * 0``: a damaged infinite
+    coordinate stays infinite, and is rejected downstream as non-finite)."""
+    ned = np.asarray(p, dtype=float).reshape(-1, 3)
+    return np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2]]).astype(np.float64)
 
 
 def ned_frd_to_enu_flu(q: Array) -> Array:
@@ -195,11 +198,10 @@ def ned_frd_to_enu_flu(q: Array) -> Array:
 
     ``R_enu_flu = T_enu_ned @ R_ned_frd @ T_frd_flu`` (module docstring).
     """
-    q = np.asarray(q, dtype=float).reshape(-1, 4)
-    good = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 0)
-    out = np.full(q.shape, np.nan)
+    good, unit = unit_quaternions(q)  # as every reader: 1e215 entries are not lost
+    out = np.full(unit.shape, np.nan)  # the unusable rows stay NaN, rejected downstream
     if good.any():
-        ned_frd = Rotation.from_quat(q[good][:, [1, 2, 3, 0]])
+        ned_frd = Rotation.from_quat(unit[good][:, [1, 2, 3, 0]])
         enu_flu = Rotation.from_matrix(T_ENU_NED) * ned_frd * Rotation.from_matrix(T_FRD_FLU)
         out[good] = enu_flu.as_quat()[:, [3, 0, 1, 2]]
     return out

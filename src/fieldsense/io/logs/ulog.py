@@ -168,7 +168,8 @@ def _column(path: Path, dataset: Any, field: str) -> np.ndarray:
             f"{path}: topic {dataset.name!r} has no field {field!r}; "
             f"fields: {', '.join(dataset.data)}"
         )
-    return np.asarray(dataset.data[field], dtype=float)
+    with np.errstate(invalid="ignore"):  # a signalling NaN stays NaN, rejected downstream
+        return np.asarray(dataset.data[field], dtype=float)
 
 
 def _ticks(path: Path, dataset: Any) -> np.ndarray:
