@@ -19,6 +19,7 @@ import pytest
 import xarray as xr
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fieldsense.budgets import BudgetError
 from fieldsense.cli.main import main
 from fieldsense.config import Config, from_mapping, load
 from fieldsense.gp.dense import DensePosterior, footprint_covariance, point_covariance
@@ -35,7 +36,13 @@ from fieldsense.study.cells import (
     run_fields,
     run_noise,
 )
-from fieldsense.study.solver import DENSE_BYTES, dense_bytes, describe_study, study_prior
+from fieldsense.study.solver import (
+    DENSE_BYTES,
+    check_memory,
+    dense_bytes,
+    describe_study,
+    study_prior,
+)
 from studies import small_study
 
 # tests/test_study.py's small study (2 x 2 m, 10 s at 5 Hz, 0 and 3 nodes) under a rough kernel
@@ -195,3 +202,33 @@ def test_simulate_announces_the_solver_and_records_it(
     assert err.index(line) < err.index("cells to prepare")
     with xr.open_dataset(out / "results.nc") as ds:
         assert ds.attrs["solver_description"] == line
+
+
+def test_max_memory_counts_the_dense_study_cells(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--max-memory`` counts ``auto``'s dense choice: one cell's :func:`dense_bytes` per
+    worker preparing at once; refused in one line, exit 2, before any work."""
+    cfg = _cfg(model="matern32")
+    each = dense_bytes(cfg)
+    cells = len(cfg.study.static_counts) * len(cfg.study.planners)
+    assert cells >= 2
+    check_memory(cfg, each, workers=1)  # one cell at a time fits exactly
+    with pytest.raises(BudgetError, match=r"2 dense study cells prepared at once"):
+        check_memory(cfg, 2 * each - 1, workers=2)
+    check_memory(cfg, cells * each, workers=100)  # capped at the cells prepared at once
+    with pytest.raises(BudgetError, match=rf"{cells} dense study cells"):
+        check_memory(cfg, cells * each - 1, workers=100)
+    check_memory(_cfg(model="gaussian"), 1.0, workers=2)  # spectral: nothing dense to count
+    check_memory(_cfg(model="matern32", method="local"), 1.0, workers=2)
+    path = tmp_path / "rough.toml"
+    path.write_text('[field]\nmodel = "matern32"\n')
+    out = tmp_path / "out"
+    limit = f"{int(1.5 * dense_bytes(load(path)))}"  # the defaults' cells: 0.9 GB each
+    argv = ["simulate", str(path), "--out", str(out), "--workers", "2", "--max-memory", limit]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "dense study cells" in err[0]
+    assert "--max-memory" in err[0]
+    assert not out.exists()

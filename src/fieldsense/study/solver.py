@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fieldsense._typing import Array
+from fieldsense.budgets import BudgetError, format_size
 from fieldsense.config import Config, from_mapping, render
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
@@ -89,14 +90,36 @@ def dense_bytes(cfg: Config) -> float:
     return 8.0 * (3 * with_lattice**2 + n * n + 2 * n * cells)
 
 
+def takes_dense(cfg: Config) -> bool:
+    """Whether the study of ``cfg`` takes the tabulated dense solver (module docstring)."""
+    if cfg.solver.method != "auto" or dense_bytes(cfg) > DENSE_BYTES:
+        return False
+    return isinstance(prior_from_config(cfg), LocalPosterior)
+
+
+def check_memory(cfg: Config, limit: float, workers: int) -> None:
+    """Refuse (:class:`~fieldsense.budgets.BudgetError`) a study whose dense cells, one
+    prepared on each of ``workers`` processes at a time, would need more than ``limit``
+    bytes (``--max-memory``): the dense choice of ``auto`` counted before any work."""
+    if not takes_dense(cfg):
+        return
+    cells = len(cfg.study.static_counts) * len(cfg.study.planners)
+    at_once = max(1, min(workers, cells))
+    need = at_once * dense_bytes(cfg)
+    if need > limit:
+        raise BudgetError(
+            f"would need {format_size(need)} for {at_once} dense study cells prepared at once, "
+            f"{format_size(dense_bytes(cfg))} each (the study's solver for this kernel under "
+            f"[solver] method = 'auto'; limit {format_size(limit)}, --max-memory); lower "
+            f"--workers, or set [solver] method = 'local' (nearest-neighbour)"
+        )
+
+
 def study_prior(cfg: Config) -> Posterior:
     """The prior a study's cells plan and estimate with (see the module docstring)."""
-    prior = prior_from_config(cfg)
-    if cfg.solver.method != "auto" or not isinstance(prior, LocalPosterior):
-        return prior
-    if dense_bytes(cfg) > DENSE_BYTES:
-        return prior
-    return _tabled(render(cfg))
+    if takes_dense(cfg):
+        return _tabled(render(cfg))
+    return prior_from_config(cfg)
 
 
 @lru_cache(maxsize=2)
