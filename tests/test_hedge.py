@@ -154,7 +154,8 @@ def test_the_plan_is_the_same_in_one_thread_as_in_several(
     for other in (alone, three):
         assert [c.label for c in other] == [c.label for c in cands]
         for a, b in zip(other, cands, strict=True):
-            assert a.score == b.score and a.exact == b.exact
+            assert a.score == b.score
+            assert a.exact == b.exact
             np.testing.assert_array_equal(a.plan.path, b.plan.path)
             np.testing.assert_array_equal(a.curve, b.curve)
 
