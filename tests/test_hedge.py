@@ -148,7 +148,7 @@ def test_the_plan_is_the_same_in_one_thread_as_in_several(
     small: tuple[Problem, list[Candidate]],
 ) -> None:
     prob, cands = small  # planned with the default threads (one per core, at most four)
-    assert HedgePlanner().thread_count(prob) == min(4, len(os.sched_getaffinity(0)))
+    assert HedgePlanner().thread_count(prob) == min(4, os.cpu_count() or 1)
     alone = HedgePlanner(threads=1).candidates(prob)
     three = HedgePlanner(threads=3).candidates(prob)
     for other in (alone, three):

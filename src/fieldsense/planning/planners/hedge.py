@@ -186,7 +186,7 @@ class HedgePlanner:
             return 1
         if self.threads is not None:
             return self.threads
-        return max(1, min(MAX_THREADS, len(os.sched_getaffinity(0))))
+        return max(1, min(MAX_THREADS, os.cpu_count() or 1))
 
     def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
         chosen = self.candidates(problem, progress)[0]
