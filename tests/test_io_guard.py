@@ -148,3 +148,20 @@ def test_ulog_attitudes_are_made_unit_without_overflow() -> None:
         out = ned_frd_to_enu_flu(q)
     np.testing.assert_allclose(out[0], ned_frd_to_enu_flu(np.array([[h, 0.0, 0.0, h]]))[0])
     assert np.isnan(out[1:]).all()
+
+
+def test_dataflash_samples_with_a_damaged_time_are_rejected_not_placed() -> None:
+    """Oracle: the times by hand. NaN, infinite, negative or beyond 2**62 us times (a
+    damaged record) are flagged -1 and their samples made NaN (rejected and counted
+    downstream), instead of cast to int64's minimum or wrapped by the unit's factor."""
+    from fieldsense.io.logs.dataflash import MAX_TIME_US, _ticks, _timed
+
+    rec = {"TimeUS": np.array([1.0, np.nan, np.inf, -3.0, 1e30, 7.0])}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ticks, values = _timed(Path("x.bin"), "POS", rec, np.arange(6, dtype=np.float64))
+    assert ticks.tolist() == [1, -1, -1, -1, -1, 7]
+    assert np.isnan(values[1:5]).all()
+    assert values[[0, 5]].tolist() == [0.0, 5.0]
+    ms: dict[str, Any] = {"TimeMS": np.array([MAX_TIME_US // 1000 + 1, 10], dtype=np.uint64)}
+    assert _ticks(Path("x.bin"), "ATT", ms).tolist() == [-1, 10_000]

@@ -47,6 +47,7 @@ from fieldsense.geometry.geodesy import GeodeticOrigin, geodetic_to_enu
 from fieldsense.io.logs.align import (
     LogStreams,
     Stream,
+    Ticks,
     euler_ned_frd_to_enu_flu,
     ned_to_enu,
     no_stream,
@@ -57,6 +58,9 @@ from fieldsense.io.logs.resync import Damage, dataflash_records
 Records = dict[str, Array]
 
 US_PER_S = 1_000_000
+MAX_TIME_US = 2**62
+"""Latest time (us since boot) a sample may carry: beyond it the record is damaged (and
+``2**62`` us, 146,000 years, leaves room for the reader's differences in int64)."""
 TIME_COLUMNS = (("TimeUS", 1), ("T", 1000), ("TimeMS", 1000))
 """Time columns in order of preference and their microseconds per unit (module docstring)."""
 POSE_MESSAGE = "POS"
@@ -93,10 +97,9 @@ def read_dataflash(path: Path, options: LogOptions, temperature: bool = True) ->
     streams = LogStreams(
         format="dataflash",
         ticks_per_s=US_PER_S,
-        position=Stream(_ticks(path, pose, p), position, f"{pose} (DataFlash, {what})"),
+        position=Stream(*_timed(path, pose, p, position), f"{pose} (DataFlash, {what})"),
         attitude=Stream(
-            _ticks(path, attitude, a),
-            euler_ned_frd_to_enu_flu(*angles),
+            *_timed(path, attitude, a, euler_ned_frd_to_enu_flu(*angles)),
             f"{attitude} (DataFlash, Roll Pitch Yaw deg)",
         ),
         temperature=no_stream(),
@@ -108,8 +111,7 @@ def read_dataflash(path: Path, options: LogOptions, temperature: bool = True) ->
     return replace(
         streams,
         temperature=Stream(
-            _ticks(path, temp, r),
-            _column(path, temp, r, field),
+            *_timed(path, temp, r, _column(path, temp, r, field)),
             f"{temp} (DataFlash, instance {options.temperature_instance}), field {field!r}",
         ),
     )
@@ -123,6 +125,9 @@ def _position(path: Path, name: str, rec: Records, options: LogOptions) -> tuple
         if not fix.any():
             raise InputError(f"{path}: message {name!r} has no position fix")
         ticks = _ticks(path, name, rec)
+        fix &= ticks >= 0  # a damaged time: no fix to take the origin from
+        if not fix.any():
+            raise InputError(f"{path}: message {name!r} has no position fix")
         first = int(np.argmax(fix & (ticks == ticks[fix].min())))
         origin = options.geodetic_origin or (
             float(lat[first]),
@@ -151,6 +156,15 @@ def _instance(rec: Records, instance: int) -> Records:
     return {name: values[keep] for name, values in rec.items()}
 
 
+def _timed(path: Path, name: str, rec: Records, values: Array) -> tuple[Ticks, Array]:
+    """The message's ticks (:func:`_ticks`) and ``values`` with the rows of a damaged time
+    made NaN, so that they are rejected and counted like any non-finite sample."""
+    ticks = _ticks(path, name, rec)
+    values = np.array(values, dtype=float)
+    values[ticks < 0] = np.nan
+    return ticks, values
+
+
 def _column(path: Path, name: str, rec: Records, column: str) -> Array:
     """Column ``column`` of message ``name``; refused, listing the columns, if absent."""
     if column not in rec:
@@ -161,10 +175,18 @@ def _column(path: Path, name: str, rec: Records, column: str) -> Array:
 
 
 def _ticks(path: Path, name: str, rec: Records) -> NDArray[np.int64]:
-    """The message's time (module docstring) as int64 microseconds since boot."""
+    """The message's time (module docstring) as int64 microseconds since boot; a time that
+    is not a finite number in ``[0, MAX_TIME_US]`` (a damaged record) becomes ``-1``, which
+    :func:`_timed` turns into a rejected sample."""
     for column, us in TIME_COLUMNS:
         if column in rec:
-            return np.asarray(rec[column], dtype=np.int64) * us
+            raw = np.asarray(rec[column])
+            if np.issubdtype(raw.dtype, np.integer):  # exact: compared in its own type
+                ok = (raw >= 0) & (raw <= MAX_TIME_US // us)
+            else:  # a float time column (a damaged format): NaN, inf and huge refused
+                ok = np.isfinite(raw) & (raw >= 0) & (raw <= MAX_TIME_US // us)
+            ticks = np.where(ok, raw, 0).astype(np.int64) * us
+            return np.asarray(np.where(ok, ticks, -1), dtype=np.int64)
     raise InputError(
         f"{path}: message {name!r} has no time column (TimeUS, T or TimeMS), so it cannot be "
         f"placed on the log's clock; columns: {', '.join(rec)}; choose another message "
