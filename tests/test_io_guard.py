@@ -154,7 +154,8 @@ def test_dataflash_samples_with_a_damaged_time_are_rejected_not_placed() -> None
     """Oracle: the times by hand. NaN, infinite, negative or beyond 2**62 us times (a
     damaged record) are flagged -1 and their samples made NaN (rejected and counted
     downstream), instead of cast to int64's minimum or wrapped by the unit's factor."""
-    from fieldsense.io.logs.dataflash import MAX_TIME_US, _ticks, _timed
+    from fieldsense.io.logs.align import MAX_TIME_US, checked_ticks
+    from fieldsense.io.logs.dataflash import _ticks, _timed
 
     rec = {"TimeUS": np.array([1.0, np.nan, np.inf, -3.0, 1e30, 7.0])}
     with warnings.catch_warnings():
@@ -165,3 +166,6 @@ def test_dataflash_samples_with_a_damaged_time_are_rejected_not_placed() -> None
     assert values[[0, 5]].tolist() == [0.0, 5.0]
     ms: dict[str, Any] = {"TimeMS": np.array([MAX_TIME_US // 1000 + 1, 10], dtype=np.uint64)}
     assert _ticks(Path("x.bin"), "ATT", ms).tolist() == [-1, 10_000]
+    # ULog's timestamps are uint64: 2**64 - 1 must not wrap to -1 us (or to any time)
+    stamps = np.array([2**64 - 1, 2**63, 5], dtype=np.uint64)
+    assert checked_ticks(stamps).tolist() == [-1, -1, 5]

@@ -185,6 +185,33 @@ class LogReport:
         return out
 
 
+MAX_TIME_US = 2**62
+"""Latest time (us on a log's clock) a sample may carry: beyond it the record is damaged
+(``2**62`` us is 146,000 years, and leaves room for differences in int64)."""
+
+
+def checked_ticks(raw: Array | NDArray[np.integer], per_unit: int = 1) -> Ticks:
+    """Times ``raw`` in units of ``per_unit`` us as int64 us, with ``-1`` where a time is
+    not a finite number in ``[0, MAX_TIME_US]`` (a damaged record; see :func:`timed`).
+    Integer times are compared in their own type, so an unsigned 2**64 - 1 does not wrap."""
+    raw = np.asarray(raw)
+    if np.issubdtype(raw.dtype, np.integer):
+        ok = (raw >= 0) & (raw <= MAX_TIME_US // per_unit)
+    else:  # a float time column (a damaged format): NaN, inf and huge flagged
+        ok = np.isfinite(raw) & (raw >= 0) & (raw <= MAX_TIME_US // per_unit)
+    ticks = np.where(ok, raw, 0).astype(np.int64) * per_unit
+    return np.asarray(np.where(ok, ticks, -1), dtype=np.int64)
+
+
+def timed(ticks: Ticks, values: Array) -> tuple[Ticks, Array]:
+    """``ticks`` and ``values`` with the rows of a damaged time (``-1``, from
+    :func:`checked_ticks`) made NaN, so that they are rejected and counted like any
+    non-finite sample."""
+    out = np.array(values, dtype=float)
+    out[ticks < 0] = np.nan
+    return ticks, out
+
+
 def ned_to_enu(p: Array) -> Array:
     """East-north-up positions ``(n, 3)`` of north-east-down ones ``(n, 3)``: ``T_ENU_NED``
     applied as the permutation and sign it is (no ``inf * 0``: a damaged infinite

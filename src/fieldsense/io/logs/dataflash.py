@@ -48,9 +48,11 @@ from fieldsense.io.logs.align import (
     LogStreams,
     Stream,
     Ticks,
+    checked_ticks,
     euler_ned_frd_to_enu_flu,
     ned_to_enu,
     no_stream,
+    timed,
 )
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.logs.resync import Damage, dataflash_records
@@ -58,9 +60,6 @@ from fieldsense.io.logs.resync import Damage, dataflash_records
 Records = dict[str, Array]
 
 US_PER_S = 1_000_000
-MAX_TIME_US = 2**62
-"""Latest time (us since boot) a sample may carry: beyond it the record is damaged (and
-``2**62`` us, 146,000 years, leaves room for the reader's differences in int64)."""
 TIME_COLUMNS = (("TimeUS", 1), ("T", 1000), ("TimeMS", 1000))
 """Time columns in order of preference and their microseconds per unit (module docstring)."""
 POSE_MESSAGE = "POS"
@@ -157,12 +156,8 @@ def _instance(rec: Records, instance: int) -> Records:
 
 
 def _timed(path: Path, name: str, rec: Records, values: Array) -> tuple[Ticks, Array]:
-    """The message's ticks (:func:`_ticks`) and ``values`` with the rows of a damaged time
-    made NaN, so that they are rejected and counted like any non-finite sample."""
-    ticks = _ticks(path, name, rec)
-    values = np.array(values, dtype=float)
-    values[ticks < 0] = np.nan
-    return ticks, values
+    """The message's ticks (:func:`_ticks`) and ``values``, damaged times' rows NaN."""
+    return timed(_ticks(path, name, rec), values)
 
 
 def _column(path: Path, name: str, rec: Records, column: str) -> Array:
@@ -175,18 +170,11 @@ def _column(path: Path, name: str, rec: Records, column: str) -> Array:
 
 
 def _ticks(path: Path, name: str, rec: Records) -> NDArray[np.int64]:
-    """The message's time (module docstring) as int64 microseconds since boot; a time that
-    is not a finite number in ``[0, MAX_TIME_US]`` (a damaged record) becomes ``-1``, which
-    :func:`_timed` turns into a rejected sample."""
+    """The message's time (module docstring) as int64 microseconds since boot, ``-1``
+    where damaged (:func:`~fieldsense.io.logs.align.checked_ticks`)."""
     for column, us in TIME_COLUMNS:
         if column in rec:
-            raw = np.asarray(rec[column])
-            if np.issubdtype(raw.dtype, np.integer):  # exact: compared in its own type
-                ok = (raw >= 0) & (raw <= MAX_TIME_US // us)
-            else:  # a float time column (a damaged format): NaN, inf and huge refused
-                ok = np.isfinite(raw) & (raw >= 0) & (raw <= MAX_TIME_US // us)
-            ticks = np.where(ok, raw, 0).astype(np.int64) * us
-            return np.asarray(np.where(ok, ticks, -1), dtype=np.int64)
+            return checked_ticks(rec[column], us)
     raise InputError(
         f"{path}: message {name!r} has no time column (TimeUS, T or TimeMS), so it cannot be "
         f"placed on the log's clock; columns: {', '.join(rec)}; choose another message "

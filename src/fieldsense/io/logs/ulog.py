@@ -33,9 +33,11 @@ from fieldsense.errors import InputError
 from fieldsense.io.logs.align import (
     LogStreams,
     Stream,
+    checked_ticks,
     ned_frd_to_enu_flu,
     ned_to_enu,
     no_stream,
+    timed,
 )
 from fieldsense.io.logs.options import LogOptions
 from fieldsense.io.logs.resync import Damage, ulog_records
@@ -88,8 +90,10 @@ def read_ulog(path: Path, options: LogOptions, temperature: bool = True) -> LogS
     return LogStreams(
         format="ulog",
         ticks_per_s=US_PER_S,
-        position=Stream(_ticks(path, p), position, f"{pose} (ULog, x y z NED)"),
-        attitude=Stream(_ticks(path, a), ned_frd_to_enu_flu(q), f"{attitude} (ULog, q FRD->NED)"),
+        position=Stream(*timed(_ticks(path, p), position), f"{pose} (ULog, x y z NED)"),
+        attitude=Stream(
+            *timed(_ticks(path, a), ned_frd_to_enu_flu(q)), f"{attitude} (ULog, q FRD->NED)"
+        ),
         temperature=_temperature(path, data, ulog, options) if temperature else no_stream(),
         damage=damage,
     )
@@ -101,8 +105,7 @@ def _temperature(path: Path, data: bytes, ulog: Any, options: LogOptions) -> Str
     field = options.temperature_field or TEMPERATURE_FIELD
     r = _dataset(path, data, ulog, temp, options.temperature_instance)
     return Stream(
-        _ticks(path, r),
-        _column(path, r, field),
+        *timed(_ticks(path, r), _column(path, r, field)),
         f"{temp} (ULog, instance {options.temperature_instance}), field {field!r}",
     )
 
@@ -173,7 +176,8 @@ def _column(path: Path, dataset: Any, field: str) -> np.ndarray:
 
 
 def _ticks(path: Path, dataset: Any) -> np.ndarray:
-    """The ``timestamp`` column (us) as int64."""
+    """The ``timestamp`` column (us) as int64, ``-1`` where damaged
+    (:func:`~fieldsense.io.logs.align.checked_ticks`)."""
     if "timestamp" not in dataset.data:
         raise InputError(f"{path}: topic {dataset.name!r} has no 'timestamp' field")
-    return np.asarray(dataset.data["timestamp"], dtype=np.int64)
+    return checked_ticks(dataset.data["timestamp"])
