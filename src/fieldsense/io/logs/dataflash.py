@@ -133,8 +133,8 @@ def _position(path: Path, name: str, rec: Records, options: LogOptions) -> tuple
             float(lon[first]),
             float(alt[first]),
         )
-        enu = geodetic_to_enu(lat, lon, alt, GeodeticOrigin(*origin))
-        enu[~fix] = np.nan
+        enu = np.full((lat.size, 3), np.nan)  # rows without a fix stay NaN: rejected
+        enu[fix] = geodetic_to_enu(lat[fix], lon[fix], alt[fix], GeodeticOrigin(*origin))
         return enu, f"Lat Lng Alt about {origin[0]:.7f} {origin[1]:.7f} {origin[2]:.2f}"
     for columns in LOCAL_COLUMNS:
         if all(c in rec for c in columns):
