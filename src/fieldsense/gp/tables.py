@@ -10,7 +10,8 @@ the centres' offset only,
 and the covariance with the field at a point (Eq. 6) is ``g_s0`` with the point shape
 ``0`` (one node, weight 1). :class:`Tables` evaluates ``g_st`` once, as a function of the
 distance ``d = |c_i - c_j|`` averaged over directions, on a fine grid of distances, and
-then reads any pair by linear interpolation: ``O(1)`` per pair instead of ``O(q^2)``.
+then reads any pair by linear interpolation: ``O(1)`` per pair instead of ``O(q^2)`` (a
+:class:`Lookup`: the segment found from a uniform index of the distances, not by a search).
 
 Both approximations (interpolation and the direction average, which ignores the small
 anisotropy of a footprint that is not a disc) are *measured*: each table is checked against
@@ -73,7 +74,7 @@ class Tables:
     tol: float = 1e-6
     shapes: list[Shape] = field(default_factory=list)
     keys: dict[bytes, int] = field(default_factory=dict)
-    tables: dict[tuple[int, int], tuple[Array, Array]] = field(default_factory=dict)
+    tables: dict[tuple[int, int], Lookup] = field(default_factory=dict)
     exact: set[tuple[int, int]] = field(default_factory=set)
     error: float = 0.0
     seen: dict[bytes, int] = field(default_factory=dict)
@@ -167,8 +168,7 @@ class Tables:
             return self.model.smooth_covariance(d)
         if (s, t) in self.exact or not self._ensure(s, t):
             return None
-        grid, values = self.tables[(s, t)]
-        return np.interp(d, grid, values)
+        return self.tables[(s, t)](d)
 
     def _ensure(self, s: int, t: int) -> bool:
         """Build the table of ``(s, t)`` if needed; false if it misses the tolerance."""
@@ -186,12 +186,13 @@ class Tables:
         far = rng.uniform(0.0, self.d_max, _CHECKS // 2)
         d = np.concatenate([near, far])
         exact = self._sum(a, b, d, rng.uniform(0.0, 2 * math.pi, (d.size, 1)))
-        err = float(np.max(np.abs(np.interp(d, grid, values) - exact))) / self.model.sill
+        table = Lookup.build(grid, values)
+        err = float(np.max(np.abs(table(d) - exact))) / self.model.sill
         if err > self.tol:
             self.exact.add((s, t))
             return False
         self.error = max(self.error, err)
-        self.tables[(s, t)] = (grid, values)
+        self.tables[(s, t)] = table
         return True
 
     def _sum(self, a: Shape, b: Shape, d: Array, angles: Array) -> Array:
@@ -206,6 +207,45 @@ class Tables:
             y = dk * np.sin(angles[k : k + rows])[:, :, None] + diff[:, 1]
             r = np.sqrt(x * x + y * y)
             out[k : k + rows] = np.mean(self.model.smooth_covariance(r) @ w, axis=1)
+        return out
+
+
+@dataclass(frozen=True)
+class Lookup:
+    """Linear interpolation in a table ``values`` at increasing nodes ``grid`` (m), as
+    ``np.interp`` (clamped at the ends) but without its binary search: distance ``d`` falls in
+    bucket ``floor(d / h)`` of a uniform index whose step ``h`` is at most the nodes' smallest
+    spacing, so the bucket's first segment or the next holds ``d``. Equal to ``np.interp`` to
+    rounding (a node's two segments agree there)."""
+
+    grid: Array
+    values: Array
+    slope: Array
+    step: float
+    first: NDArray[np.intp]
+
+    @classmethod
+    def build(cls, grid: Array, values: Array) -> Lookup:
+        """The lookup of the nodes ``grid`` (at least two, increasing) and ``values``."""
+        grid, values = np.asarray(grid, dtype=float), np.asarray(values, dtype=float)
+        gaps = np.diff(grid)
+        step = float(np.min(gaps)) * (1.0 - 1e-9)
+        buckets = np.arange(math.floor((grid[-1] - grid[0]) / step) + 1) * step + grid[0]
+        first = np.searchsorted(grid, buckets, side="right") - 1
+        first = np.clip(first, 0, len(grid) - 2).astype(np.intp)
+        return cls(grid, values, np.diff(values) / gaps, step, first)
+
+    def __call__(self, d: Array) -> Array:
+        """The interpolated values at distances ``d`` (any shape)."""
+        g = self.grid
+        x = np.clip(d, g[0], g[-1])
+        b = ((x - g[0]) * (1.0 / self.step)).astype(np.intp)
+        i = self.first[np.minimum(b, len(self.first) - 1)]
+        i += x >= g[i + 1]
+        i = np.minimum(i, len(g) - 2)
+        out = x - g[i]
+        out *= self.slope[i]
+        out += self.values[i]
         return out
 
 
