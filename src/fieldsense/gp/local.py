@@ -113,8 +113,9 @@ class _Set:
 class LocalPosterior(Posterior):
     """Nearest-neighbour posterior; see the module docstring.
 
-    Build the prior with :meth:`LocalPosterior.prior`. ``condition`` stores the readings
-    and updates the Vecchia summary; the maps are computed when asked for.
+    Build the prior with :meth:`LocalPosterior.prior`. ``condition`` stores the readings;
+    the maps and the Vecchia :attr:`summary` are computed when asked for (``pending``: the
+    summary of the first readings it extends, kept from an ancestor; ``count`` readings).
     """
 
     model: CovarianceModel
@@ -122,8 +123,9 @@ class LocalPosterior(Posterior):
     neighbours: int = NEIGHBOURS
     mean: float = 0.0
     mean_std: float = 0.0
-    summary: Summary = field(default_factory=Summary)
+    pending: tuple[int, Summary] = (0, Summary())
     parts: tuple[tuple[Readings, Index], ...] = ()
+    count: int = 0
     cache: MapCache = field(default_factory=lambda: MapCache(), compare=False, repr=False)
     store: Store = field(default_factory=lambda: Store(), compare=False, repr=False)
 
@@ -174,10 +176,40 @@ class LocalPosterior(Posterior):
         store = self.store.extended(self.parts, readings, shapes)
         if len(self.tables.shapes) > known:  # a shape counted over batches got its table
             store.reclassify(self.tables)
-        post = replace(self, parts=store.parts, store=store)
-        if len(self) <= self.neighbours:  # exact summary so far (or none): start afresh
-            return post._with_summary(0, Summary())
-        return post._with_summary(len(self), self.summary)
+        if self.count <= self.neighbours:  # exact summary so far (or none): start afresh
+            pending = (0, Summary())
+        elif "summary" in self.__dict__:  # computed here: extend it
+            pending = (self.count, self.summary)
+        else:
+            pending = self.pending
+        count = self.count + len(readings)
+        return replace(self, parts=store.parts, store=store, count=count, pending=pending)
+
+    def __len__(self) -> int:
+        return self.count
+
+    @cached_property
+    def summary(self) -> Summary:  # type: ignore[override]
+        """The sufficient scalars (exact up to :data:`NEIGHBOURS` readings, else Vecchia's),
+        computed when first needed: a map with a known mean does not need them."""
+        return self._with_summary(*self.pending)
+
+    @property
+    def has_values(self) -> bool:
+        """Whether every reading has a value (as ``summary.has_values``, without it)."""
+        return self.count == 0 or self.store.values is not None or self._all[2] is not None
+
+    def _require_values(self) -> None:
+        if not self.has_values:
+            raise ValueError("some readings have no values: only covariances are defined")
+
+    def level(self) -> tuple[float, float]:
+        if self.mean_std == 0:  # known: no summary needed
+            return self.mean, 0.0
+        return super().level()
+
+    def level_std(self) -> float:
+        return 0.0 if self.mean_std == 0 else super().level_std()
 
     @cached_property
     def _all(self) -> tuple[_Set, Array, Array | None]:
@@ -196,21 +228,21 @@ class LocalPosterior(Posterior):
         u = st.values[:n] - self.mean if st.values is not None and n else None
         return _Set(st.centres[:n], st.shapes[:n], footprints), r, u
 
-    def _with_summary(self, start: int, summary: Summary) -> LocalPosterior:
-        """The Vecchia summary extended by readings ``start:``, in batches."""
+    def _with_summary(self, start: int, summary: Summary) -> Summary:
+        """``summary`` (of readings ``:start``) extended by readings ``start:``, in batches
+        (the exact summary up to :data:`NEIGHBOURS` readings)."""
         obs, r, u = self._all
         n = len(obs)
         if n <= self.neighbours:
             idx = np.arange(n)
             c = self._cov(obs, idx[:, None], obs, idx[None, :])
             c[np.diag_indices_from(c)] += r
-            summary = summary.extend(c, u, np.ones(n), r, LOCAL_FIX)
-            return replace(self, summary=summary)
+            return summary.extend(c, u, np.ones(n), r, LOCAL_FIX)
         for s in range(start, n, _VECCHIA_CHUNK):
             idx = np.arange(s, min(n, s + _VECCHIA_CHUNK))
             nb = _earlier(obs.centres, idx, n, self.store.earlier_tree(s))
             summary = _vecchia(self, obs, r, u, idx, nb, summary)
-        return replace(self, summary=summary)
+        return summary
 
     # -- covariances --------------------------------------------------------------------------
     def _cov(self, a: _Set, ia: Index, b: _Set, ib: Index) -> Array:
@@ -267,7 +299,7 @@ class LocalPosterior(Posterior):
             zero = np.zeros(len(t))
             return zero, zero, prior_var
         obs, r, u = self._all
-        if not self.summary.has_values:
+        if not self.has_values:
             u = None
         m = min(self.neighbours, n)
         if m == n:
@@ -400,7 +432,7 @@ class LocalPosterior(Posterior):
 
     def _uses_values(self) -> tuple[_Set, Array, Array | None]:
         obs, r, u = self._all
-        return obs, r, u if self.summary.has_values else None
+        return obs, r, u if self.has_values else None
 
     def _checked(self, blk: Block) -> Block:
         """``blk`` once its terms pass the bounds in its own ``C^-1`` inner product."""

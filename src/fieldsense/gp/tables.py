@@ -94,7 +94,10 @@ class Tables:
         w = fp.weights
         off = np.where((w > 0)[..., None], fp.points - centres[:, None, :], 0.0)
         key = _key(off.reshape(n, -1), w)
-        uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        if np.array_equal(key, np.broadcast_to(key[0], key.shape)):  # one shape (common)
+            uniq, inverse, counts = key[:1], np.zeros(n, dtype=np.intp), np.array([n])
+        else:
+            uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
         inverse = inverse.reshape(-1)
         sid_of = np.full(len(uniq), IRREGULAR, dtype=np.int64)
         first = np.full(len(uniq), n, dtype=np.int64)
@@ -238,14 +241,11 @@ class Lookup:
     def __call__(self, d: Array) -> Array:
         """The interpolated values at distances ``d`` (any shape)."""
         g = self.grid
-        x = np.clip(d, g[0], g[-1])
+        x = np.asarray(np.clip(d, g[0], g[-1]), dtype=np.float64)
         b = ((x - g[0]) * (1.0 / self.step)).astype(np.intp)
         i = self.first[np.minimum(b, len(self.first) - 1)]
-        i += x >= g[i + 1]
-        i = np.minimum(i, len(g) - 2)
-        out = x - g[i]
-        out *= self.slope[i]
-        out += self.values[i]
+        i = np.minimum(i + (x >= g[i + 1]), len(g) - 2)
+        out: Array = (x - g[i]) * self.slope[i] + self.values[i]
         return out
 
 
