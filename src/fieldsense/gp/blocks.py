@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
+from scipy.linalg import blas
 from scipy.spatial import cKDTree
 
 from fieldsense._typing import Array
@@ -103,16 +104,15 @@ def entries(
 class Block:
     """One block's readings ``idx`` and factor: the lower triangle of ``fac`` is ``L`` (``C =
     L L'``, noise included), its strict upper triangle ``C`` itself (diagonal ``cdiag``);
-    rows of the cross covariances ``k`` and of ``w = L^-1 k``; ``zu = L^-1 u``, ``z1 = L^-1 1``;
-    ``terms`` the three rows of Eqs. 4-5 at the block's cells; ``top`` its ``m`` nearest."""
+    rows of the cross covariances ``k``; rows of ``wz = L^-1 [k, 1, u]`` (:attr:`w`,
+    :attr:`z1`, :attr:`zu`); ``terms`` the three rows of Eqs. 4-5 at the block's cells;
+    ``top`` its ``m`` nearest; ``base`` its size at the last refresh."""
 
     idx: Index
     fac: Array
     cdiag: Array
     k: Array
-    w: Array
-    zu: Array
-    z1: Array
+    wz: Array
     terms: Array
     top: tuple[Array, Index]
     base: int
@@ -121,8 +121,23 @@ class Block:
     def size(self) -> int:
         return len(self.idx)
 
+    @property
+    def w(self) -> Array:
+        """Rows of ``L^-1 k``."""
+        return self.wz[:, :-2]
+
+    @property
+    def z1(self) -> Array:
+        """``L^-1 1``."""
+        return self.wz[:, -2]
+
+    @property
+    def zu(self) -> Array:
+        """``L^-1 u`` (NaN without values)."""
+        return self.wz[:, -1]
+
     def nbytes(self) -> int:
-        return int(self.fac.nbytes + self.k.nbytes + self.w.nbytes)
+        return int(self.fac.nbytes + self.k.nbytes + self.wz.nbytes)
 
     @classmethod
     def build(
@@ -140,26 +155,12 @@ class Block:
         cells; ``r`` their noise variances (pivots' floor), ``u`` residuals."""
         s, cells = len(idx), kx.shape[1]
         cap = s + max(16, s // 2)
-        fac, k, w = np.zeros((cap, cap)), np.zeros((cap, cells)), np.zeros((cap, cells))
-        chol = cholesky(c, r, *what)
-        iu = np.triu_indices(s, 1)
-        fac[:s, :s] = chol
-        fac[iu] = c[iu]
-        cdiag = np.zeros(cap)
-        cdiag[:s] = np.diag(c)
-        k[:s] = kx
-        w[:s] = linalg.solve_triangular(chol, kx, lower=True, check_finite=False)
-        zu, z1 = np.zeros(cap), np.zeros(cap)
-        z1[:s] = linalg.solve_triangular(chol, np.ones(s), lower=True, check_finite=False)
-        zu[:s] = (
-            linalg.solve_triangular(chol, u, lower=True, check_finite=False)
-            if u is not None
-            else np.nan
-        )
-        terms = np.empty((3, cells))
-        terms[0], terms[1] = zu[:s] @ w[:s], z1[:s] @ w[:s]
-        terms[2] = prior_var - np.einsum("ij,ij->j", w[:s], w[:s])
-        return cls(idx, fac, cdiag, k, w, zu, z1, terms, top, s)
+        fac, k, wz = np.empty((cap, cap)), np.empty((cap, cells)), np.empty((cap, cells + 2))
+        blk = cls(idx[:0], fac, np.empty(cap), k, wz, np.empty((3, cells)), top, s)
+        blk._rows(0, idx, c, kx, r, u, what)
+        blk.terms[2] = prior_var
+        blk._add_terms(0, s)
+        return blk
 
     def grow(
         self,
@@ -176,29 +177,72 @@ class Block:
         s, q = self.size, len(new)
         if s + q > self.fac.shape[0]:
             self._reserve(s + q + max(16, (s + q) // 2))
-        chol = self.fac[:s, :s]
-        l21 = linalg.solve_triangular(chol, b, lower=True, check_finite=False).T
-        l22 = cholesky(d - l21 @ l21.T, r, *what)
-        f = self.fac
-        f[s : s + q, :s], f[s : s + q, s : s + q] = l21, l22
-        f[:s, s : s + q] = b
-        iu = np.triu_indices(q, 1)
-        f[s + iu[0], s + iu[1]] = d[iu]
+        # l21 = (L^-1 b)' solves X L' = b' (BLAS trsm from the right, on b's own layout)
+        l21 = blas.dtrsm(1.0, self.fac[:s, :s].T, b.T, side=1, lower=0)
+        self.fac[:s, s : s + q] = b
+        self._rows(s, new, d, kx, r, u, what, l21)
+        self._add_terms(s, s + q)
+
+    def refresh(
+        self, keep: Index, r: Array, u: Array | None, prior_var: Array, what: tuple[str, str]
+    ) -> None:
+        """Condition on the readings at positions ``keep`` of ``idx`` alone (distinct), in
+        that order: the factor's rows of the longest prefix ``0, 1, ...`` that ``keep``
+        starts with stay as they are (they depend on those readings only), the rest are
+        refactored from the kept covariances; ``r``, ``u`` of the kept readings."""
+        lead = np.flatnonzero(keep != np.arange(len(keep)))
+        j = int(lead[0]) if lead.size else len(keep)
+        rest, ids = keep[j:], self.idx[keep[j:]]
+        if rest.size:
+            c, kx = self.covariance(rest), self.k[rest]
+            l21, up = self.fac[rest, :j], self.fac[:j, rest]
+            self.fac[:j, j : len(keep)] = up
+            self.idx = self.idx[:j]
+            self._rows(j, ids, c, kx, r[j:], None if u is None else u[j:], what, l21)
+        self.idx = self.idx[: len(keep)]
+        self.terms[2] = prior_var
+        self._add_terms(0, len(keep))
+        self.base = len(keep)
+
+    def _rows(
+        self,
+        s: int,
+        new: Index,
+        d: Array,
+        kx: Array,
+        r: Array,
+        u: Array | None,
+        what: tuple[str, str],
+        l21: Array | None = None,
+    ) -> None:
+        """Rows ``s:`` of the factor for readings ``new`` after the first ``s``: ``l21 (q,
+        s)`` their rows of ``L`` below those (``L^-1`` of their covariances with them), ``d``
+        their covariance (noise included), ``kx`` with the cells."""
+        q, cells, f = len(new), kx.shape[1], self.fac
+        rhs = np.empty((q, cells + 2))
+        rhs[:, :cells], rhs[:, cells] = kx, 1.0
+        rhs[:, cells + 1] = np.nan if u is None else u
+        schur = d
+        if l21 is not None and s:
+            schur = d - l21 @ l21.T
+            rhs -= l21 @ self.wz[:s]
+            f[s : s + q, :s] = l21
+        l22 = cholesky(schur, r, *what)
+        self.wz[s : s + q] = linalg.solve_triangular(l22, rhs, lower=True, check_finite=False)
+        f[s : s + q, s : s + q] = np.triu(d, 1) + l22
         self.cdiag[s : s + q] = np.diag(d)
         self.k[s : s + q] = kx
-        wn = linalg.solve_triangular(l22, kx - l21 @ self.w[:s], lower=True, check_finite=False)
-        self.w[s : s + q] = wn
-        z1 = linalg.solve_triangular(l22, 1.0 - l21 @ self.z1[:s], lower=True, check_finite=False)
-        zu = (
-            linalg.solve_triangular(l22, u - l21 @ self.zu[:s], lower=True, check_finite=False)
-            if u is not None
-            else np.full(q, np.nan)
-        )
-        self.z1[s : s + q], self.zu[s : s + q] = z1, zu
-        self.terms[0] += zu @ wn
-        self.terms[1] += z1 @ wn
-        self.terms[2] -= np.einsum("ij,ij->j", wn, wn)
-        self.idx = np.concatenate([self.idx, new])
+        self.idx = np.concatenate([self.idx[:s], new])
+
+    def _add_terms(self, a: int, b: int) -> None:
+        """Add rows ``a:b`` of ``wz`` to the terms (``terms[2]`` holds the variance so far;
+        ``a = 0`` starts the two others)."""
+        w, z = self.wz[a:b, :-2], self.wz[a:b, -2:]
+        if a == 0:
+            self.terms[:2] = z.T[::-1] @ w
+        else:
+            self.terms[:2] += z.T[::-1] @ w
+        self.terms[2] -= np.einsum("ij,ij->j", w, w)
 
     def covariance(self, keep: Index) -> Array:
         """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
@@ -208,18 +252,15 @@ class Block:
         return c
 
     def _reserve(self, cap: int) -> None:
-        s, cells = self.size, self.k.shape[1]
-        fac = np.zeros((cap, cap))
+        s = self.size
+        fac = np.empty((cap, cap))
         fac[:s, :s] = self.fac[:s, :s]
         self.fac = fac
-        for name in ("k", "w"):
-            a = np.zeros((cap, cells))
-            a[:s] = getattr(self, name)[:s]
-            setattr(self, name, a)
-        for name in ("cdiag", "zu", "z1"):
-            v = np.zeros(cap)
-            v[:s] = getattr(self, name)[:s]
-            setattr(self, name, v)
+        for name in ("k", "wz", "cdiag"):
+            a = getattr(self, name)
+            b = np.empty((cap, *a.shape[1:]))
+            b[:s] = a[:s]
+            setattr(self, name, b)
 
 
 class Store:

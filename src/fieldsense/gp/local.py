@@ -359,13 +359,76 @@ class LocalPosterior(Posterior):
         kk = keys(lo[:, None, :], hi[:, None, :], obs.centres[new][None, :, :])
         kept = [cache.blocks[name] for name in names]
         kth = np.array([blk.top[0][-1] for blk in kept if isinstance(blk, Block)])
+        obs, r, u = self._uses_values()
+        touched, grows = [], []
         for b in np.flatnonzero(np.any(kk < kth[:, None], axis=1)):
-            members, blk = members_of[b], kept[b]
+            blk = kept[b]
             assert isinstance(blk, Block)
-            blk = self._advance(blk, new, kk[b], m, t.take(members), prior_var[members])
-            cache.blocks[names[b]] = blk
-            out[:, members] = blk.terms
+            enter, blk.top = entries(blk.top, kk[b], new, m)
+            add = new[enter]
+            if add.size == 0:
+                continue
+            refresh = blk.size + add.size >= blk.base + m // 2
+            if refresh:  # the m nearest alone (those held keep their covariances)
+                add = self._refresh(blk, r, u, prior_var[members_of[b]])
+            touched.append((b, blk, refresh))
+            if add.size:
+                grows.append((b, blk, add))
+        self._grow_all(grows, members_of, t, r, u)
+        for b, blk, refresh in touched:
+            if refresh:
+                blk.base = blk.size
+            out[:, members_of[b]] = self._checked(blk).terms
         return out
+
+    def _refresh(self, blk: Block, r: Array, u: Array | None, prior_var: Array) -> Index:
+        """Condition ``blk`` on its held readings among its ``m`` nearest (``blk.top``); the
+        rows of its factor before the first reading dropped are kept, the other held
+        readings follow nearest first. Returns the others of the ``m`` nearest, to append."""
+        top = blk.top[1]
+        sorter = np.argsort(blk.idx)
+        at = np.minimum(np.searchsorted(blk.idx, top, sorter=sorter), blk.size - 1)
+        held = blk.idx[sorter[at]] == top
+        pos = sorter[at[held]]  # positions of the held ones, nearest first
+        gone = np.ones(blk.size, dtype=bool)
+        gone[pos] = False
+        j = int(np.argmax(gone)) if gone.any() else blk.size  # rows before j all stay
+        keep = np.concatenate([np.arange(j), pos[pos >= j]])
+        ids = blk.idx[keep]
+        blk.refresh(keep, r[ids], None if u is None else u[ids], prior_var, _WHAT)
+        return np.asarray(top[~held], dtype=np.int64)
+
+    def _grow_all(
+        self,
+        grows: list[tuple[int, Block, Index]],
+        members_of: list[Index],
+        t: _Set,
+        r: Array,
+        u: Array | None,
+    ) -> None:
+        """Append readings ``add`` to each block ``blk`` of ``grows`` (``(b, blk, add)``),
+        their covariances computed once for all: every held or added reading with every
+        added one, and the added ones with their blocks' cells."""
+        if not grows:
+            return
+        obs = self._all[0]
+        adds = np.unique(np.concatenate([add for _, _, add in grows]))
+        held = np.unique(np.concatenate([blk.idx for _, blk, _ in grows] + [adds]))
+        g = self._cov(obs, held[:, None], obs, adds[None, :])
+        ia = np.concatenate([np.repeat(add, len(members_of[b])) for b, _, add in grows])
+        ib = np.concatenate([np.tile(members_of[b], len(add)) for b, _, add in grows])
+        kx_all = self._cov(obs, ia, t, ib)
+        done = 0
+        for b, blk, add in grows:
+            cells = len(members_of[b])
+            kx = kx_all[done : done + add.size * cells].reshape(add.size, cells)
+            done += add.size * cells
+            s = blk.size
+            rows = np.searchsorted(held, np.concatenate([blk.idx, add]))
+            bd = g[np.ix_(rows, np.searchsorted(adds, add))]
+            d = bd[s:]
+            d[np.diag_indices_from(d)] += r[add]
+            blk.grow(add, bd[:s], d, kx, r[add], None if u is None else u[add], _WHAT)
 
     def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:
         """Block side (m): ``b x b`` cells, ``b`` the largest power of two up to
@@ -392,42 +455,6 @@ class LocalPosterior(Posterior):
         c[np.diag_indices_from(c)] += r[nb]
         kx = self._cov(obs, nb[:, None], t, np.arange(len(t))[None, :])
         blk = Block.build(nb, c, kx, r[nb], None if u is None else u[nb], prior_var, top, _WHAT)
-        return self._checked(blk)
-
-    def _advance(
-        self, blk: Block, new: Index, k_new: Array, m: int, t: _Set, prior_var: Array
-    ) -> Block:
-        """``blk`` given the readings ``new`` (keys ``k_new``) too: those that enter it are
-        appended to its factor, or it is refreshed to its ``m`` nearest (``gp.blocks``)."""
-        obs, r, u = self._uses_values()
-        enter, blk.top = entries(blk.top, k_new, new, m)
-        add = new[enter]
-        if add.size == 0:
-            return blk
-        cells = np.arange(len(t))[None, :]
-        if blk.size + add.size < blk.base + m // 2:
-            b = self._cov(obs, blk.idx[:, None], obs, add[None, :])
-            d = self._cov(obs, add[:, None], obs, add[None, :])
-            d[np.diag_indices_from(d)] += r[add]
-            kx = self._cov(obs, add[:, None], t, cells)
-            blk.grow(add, b, d, kx, r[add], None if u is None else u[add], _WHAT)
-            return self._checked(blk)
-        top = blk.top[1]  # refresh: the m nearest, of which those kept have covariances
-        sorter = np.argsort(blk.idx)
-        at = np.searchsorted(blk.idx, top, sorter=sorter)
-        old = at < blk.size
-        old[old] = blk.idx[sorter[at[old]]] == top[old]
-        pos = sorter[at[old]]
-        fresh = top[~old]
-        c = np.empty((len(top), len(top)))
-        c[np.ix_(old, old)] = blk.covariance(pos)
-        row = self._cov(obs, fresh[:, None], obs, top[None, :])
-        row[np.arange(len(fresh)), np.flatnonzero(~old)] += r[fresh]
-        c[~old, :], c[:, ~old] = row, row.T
-        kx = np.empty((len(top), len(t)))
-        kx[old], kx[~old] = blk.k[pos], self._cov(obs, fresh[:, None], t, cells)
-        uu = None if u is None else u[top]
-        blk = Block.build(top, c, kx, r[top], uu, prior_var, blk.top, _WHAT)
         return self._checked(blk)
 
     def _uses_values(self) -> tuple[_Set, Array, Array | None]:
