@@ -28,12 +28,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
-from scipy.linalg import blas
+from scipy.linalg import blas, lapack
 from scipy.spatial import cKDTree
 
 from fieldsense._typing import Array
-from fieldsense.gp.numerics import cholesky
+from fieldsense.gp.numerics import NumericalError, check_pivots
 from fieldsense.gp.tables import IRREGULAR, Tables
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -227,8 +226,8 @@ class Block:
             schur = d - l21 @ l21.T
             rhs -= l21 @ self.wz[:s]
             f[s : s + q, :s] = l21
-        l22 = cholesky(schur, r, *what)
-        self.wz[s : s + q] = linalg.solve_triangular(l22, rhs, lower=True, check_finite=False)
+        l22 = _cholesky(schur, r, what)
+        self.wz[s : s + q] = blas.dtrsm(1.0, l22.T, rhs.T, side=1, lower=0).T  # l22^-1 rhs
         f[s : s + q, s : s + q] = np.triu(d, 1) + l22
         self.cdiag[s : s + q] = np.diag(d)
         self.k[s : s + q] = kx
@@ -261,6 +260,20 @@ class Block:
             b = np.empty((cap, *a.shape[1:]))
             b[:s] = a[:s]
             setattr(self, name, b)
+
+
+def _cholesky(a: Array, r: Array, what: tuple[str, str]) -> Array:
+    """Lower Cholesky factor of the symmetric ``a``, its pivots at least ``r / 2`` (as
+    :func:`fieldsense.gp.numerics.cholesky`; LAPACK called directly: these are small)."""
+    c, info = lapack.dpotrf(np.ascontiguousarray(a).T, lower=0, clean=1)  # a = c' c
+    if info != 0:
+        raise NumericalError(
+            f"{what[0]}: the readings' covariance is not positive definite in double "
+            f"precision; {what[1]}"
+        )
+    low: Array = c.T
+    check_pivots(np.diag(low), r, *what)
+    return low
 
 
 class Store:
