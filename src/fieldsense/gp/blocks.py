@@ -23,7 +23,9 @@ Along a flight (posteriors each conditioned on more readings than the last) a
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
+from functools import lru_cache
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -228,7 +230,7 @@ class Block:
             f[s : s + q, :s] = l21
         l22 = _cholesky(schur, r, what)
         self.wz[s : s + q] = blas.dtrsm(1.0, l22.T, rhs.T, side=1, lower=0).T  # l22^-1 rhs
-        f[s : s + q, s : s + q] = np.triu(d, 1) + l22
+        f[s : s + q, s : s + q] = np.where(_lower(q), l22, d)  # L on and below, C above
         self.cdiag[s : s + q] = np.diag(d)
         self.k[s : s + q] = kx
         self.idx = np.concatenate([self.idx[:s], new])
@@ -247,7 +249,7 @@ class Block:
         """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
         a = self.fac[np.ix_(keep, keep)]
         c = np.where(keep[:, None] < keep[None, :], a, a.T)  # C lies above the diagonal
-        c[np.diag_indices_from(c)] = self.cdiag[keep]
+        c.ravel()[:: len(keep) + 1] = self.cdiag[keep]
         return c
 
     def _reserve(self, cap: int) -> None:
@@ -260,6 +262,12 @@ class Block:
             b = np.empty((cap, *a.shape[1:]))
             b[:s] = a[:s]
             setattr(self, name, b)
+
+
+@lru_cache(maxsize=64)
+def _lower(q: int) -> NDArray[np.bool_]:
+    """The mask of the lower triangle (diagonal included) of ``q x q`` matrices."""
+    return np.tri(q, dtype=bool)
 
 
 def _cholesky(a: Array, r: Array, what: tuple[str, str]) -> Array:
@@ -360,9 +368,7 @@ class MapCache:
     def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
         """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
         true if the cached map is this one (no reading since)."""
-        prefix = len(parts) >= len(self.parts) and all(
-            a is b for a, b in zip(self.parts, parts, strict=False)
-        )
+        prefix = len(parts) >= len(self.parts) and all(map(operator.is_, self.parts, parts))
         if not prefix or layout != self.layout:
             self.blocks, self.n, self.out, self.groups = {}, 0, None, None
         same = prefix and layout == self.layout and len(parts) == len(self.parts)

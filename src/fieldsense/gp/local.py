@@ -427,7 +427,7 @@ class LocalPosterior(Posterior):
             rows = np.searchsorted(held, np.concatenate([blk.idx, add]))
             bd = g[np.ix_(rows, np.searchsorted(adds, add))]
             d = bd[s:]
-            d[np.diag_indices_from(d)] += r[add]
+            d.ravel()[:: add.size + 1] += r[add]  # d: contiguous rows of bd
             blk.grow(add, bd[:s], d, kx, r[add], None if u is None else u[add], _WHAT)
 
     def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:

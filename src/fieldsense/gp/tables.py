@@ -217,9 +217,10 @@ class Tables:
 class Lookup:
     """Linear interpolation in a table ``values`` at increasing nodes ``grid`` (m), as
     ``np.interp`` (clamped at the ends) but without its binary search: distance ``d`` falls in
-    bucket ``floor(d / h)`` of a uniform index whose step ``h`` is at most the nodes' smallest
-    spacing, so the bucket's first segment or the next holds ``d``. Equal to ``np.interp`` to
-    rounding (a node's two segments agree there)."""
+    bucket ``floor((d - grid[0]) / h)`` of a uniform index whose step ``h`` is below the
+    nodes' smallest spacing, so the bucket's first segment or the next holds ``d``. Equal to
+    ``np.interp`` to rounding (a node's two segments agree there). The arrays carry one entry
+    past the last node (slope 0), which a distance at the last node reads."""
 
     grid: Array
     values: Array
@@ -233,18 +234,18 @@ class Lookup:
         grid, values = np.asarray(grid, dtype=float), np.asarray(values, dtype=float)
         gaps = np.diff(grid)
         step = float(np.min(gaps)) * (1.0 - 1e-9)
-        buckets = np.arange(math.floor((grid[-1] - grid[0]) / step) + 1) * step + grid[0]
-        first = np.searchsorted(grid, buckets, side="right") - 1
-        first = np.clip(first, 0, len(grid) - 2).astype(np.intp)
-        return cls(grid, values, np.diff(values) / gaps, step, first)
+        buckets = np.arange(math.floor((grid[-1] - grid[0]) / step) + 3) * step + grid[0]
+        first = np.clip(np.searchsorted(grid, buckets, side="right") - 1, 0, len(grid) - 2)
+        slope = np.append(np.diff(values) / gaps, 0.0)
+        return cls(np.append(grid, np.inf), np.append(values, values[-1]), slope, step, first)
 
     def __call__(self, d: Array) -> Array:
-        """The interpolated values at distances ``d`` (any shape)."""
+        """The interpolated values at distances ``d`` (any shape; below ``grid[0]`` read as
+        ``grid[0]``, beyond the last node as the last node)."""
         g = self.grid
-        x = np.asarray(np.clip(d, g[0], g[-1]), dtype=np.float64)
-        b = ((x - g[0]) * (1.0 / self.step)).astype(np.intp)
-        i = self.first[np.minimum(b, len(self.first) - 1)]
-        i = np.minimum(i + (x >= g[i + 1]), len(g) - 2)
+        x = np.asarray(np.clip(d, g[0], g[-2]), dtype=np.float64)
+        i = self.first[((x - g[0]) * (1.0 / self.step)).astype(np.intp)]
+        i += x >= g[i + 1]
         out: Array = (x - g[i]) * self.slope[i] + self.values[i]
         return out
 
