@@ -26,7 +26,6 @@ from __future__ import annotations
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -103,15 +102,19 @@ def entries(
 
 @dataclass
 class Block:
-    """One block's readings ``idx`` and factor: the lower triangle of ``fac`` is ``L`` (``C =
-    L L'``, noise included), its strict upper triangle ``C`` itself (diagonal ``cdiag``);
-    rows of the cross covariances ``k``; rows of ``wz = L^-1 [k, 1, u]`` (:attr:`w`,
+    """One block's readings ``idx`` (``s`` of them), their covariance ``cc`` (noise
+    included, ``[:s, :s]``) and its Cholesky factor ``C = L L'`` in two parts: ``l11``, the
+    lower factor of the first ``s0 = len(l11)`` readings (contiguous: solves read it in
+    place), and ``tail``, whose row ``i`` holds ``L[s0 + i, :s0 + i + 1]`` (the rows appended
+    since). Rows of the cross covariances ``k`` and of ``wz = L^-1 [k, 1, u]`` (:attr:`w`,
     :attr:`z1`, :attr:`zu`); ``terms`` the three rows of Eqs. 4-5 at the block's cells;
-    ``top`` its ``m`` nearest; ``base`` its size at the last refresh."""
+    ``top`` its ``m`` nearest; ``base`` its size at the last refresh. Only the lower
+    triangles of ``l11`` and of the tail's last columns are read."""
 
     idx: Index
-    fac: Array
-    cdiag: Array
+    cc: Array
+    l11: Array
+    tail: Array
     k: Array
     wz: Array
     terms: Array
@@ -138,7 +141,8 @@ class Block:
         return self.wz[:, -1]
 
     def nbytes(self) -> int:
-        return int(self.fac.nbytes + self.k.nbytes + self.wz.nbytes)
+        parts = (self.cc, self.l11, self.tail, self.k, self.wz)
+        return int(sum(a.nbytes for a in parts))
 
     @classmethod
     def build(
@@ -156,9 +160,11 @@ class Block:
         cells; ``r`` their noise variances (pivots' floor), ``u`` residuals."""
         s, cells = len(idx), kx.shape[1]
         cap = s + max(16, s // 2)
-        fac, k, wz = np.empty((cap, cap)), np.empty((cap, cells)), np.empty((cap, cells + 2))
-        blk = cls(idx[:0], fac, np.empty(cap), k, wz, np.empty((3, cells)), top, s)
-        blk._rows(0, idx, c, kx, r, u, what)
+        cc, k, wz = np.empty((cap, cap)), np.empty((cap, cells)), np.empty((cap, cells + 2))
+        l11 = _cholesky(c, r, what)
+        cc[:s, :s], k[:s] = c, kx
+        wz[:s] = _solve_lower(l11, _rhs(kx, u))
+        blk = cls(idx, cc, l11, np.empty((cap - s, cap)), k, wz, np.empty((3, cells)), top, s)
         blk.terms[2] = prior_var
         blk._add_terms(0, s)
         return blk
@@ -173,15 +179,22 @@ class Block:
         u: Array | None,
         what: tuple[str, str],
     ) -> None:
-        """Append readings ``new``: ``b`` their covariances with ``idx``, ``d`` among them
-        (noise included), ``kx`` with the cells; ``r``, ``u`` as in :meth:`build`."""
-        s, q = self.size, len(new)
-        if s + q > self.fac.shape[0]:
+        """Append readings ``new``: ``b (s, q)`` their covariances with ``idx``, ``d`` among
+        them (noise included), ``kx`` with the cells; ``r``, ``u`` as in :meth:`build`."""
+        s, q, s0 = self.size, len(new), len(self.l11)
+        if s + q > len(self.cc):
             self._reserve(s + q + max(16, (s + q) // 2))
-        # l21 = (L^-1 b)' solves X L' = b' (BLAS trsm from the right, on b's own layout)
-        l21 = blas.dtrsm(1.0, self.fac[:s, :s].T, b.T, side=1, lower=0)
-        self.fac[:s, s : s + q] = b
-        self._rows(s, new, d, kx, r, u, what, l21)
+        l21 = self._lsolve(np.ascontiguousarray(b))
+        schur = d - l21 @ l21.T
+        rhs = _rhs(kx, u) - l21 @ self.wz[:s]
+        l22 = _cholesky(schur, r, what)
+        self.wz[s : s + q] = _solve_lower(l22, rhs)
+        rows = self.tail[s - s0 : s - s0 + q]
+        rows[:, :s], rows[:, s : s + q] = l21, l22
+        cc = self.cc
+        cc[:s, s : s + q], cc[s : s + q, :s], cc[s : s + q, s : s + q] = b, b.T, d
+        self.k[s : s + q] = kx
+        self.idx = np.concatenate([self.idx, new])
         self._add_terms(s, s + q)
 
     def refresh(
@@ -191,49 +204,48 @@ class Block:
         that order: the factor's rows of the longest prefix ``0, 1, ...`` that ``keep``
         starts with stay as they are (they depend on those readings only), the rest are
         refactored from the kept covariances; ``r``, ``u`` of the kept readings."""
-        lead = np.flatnonzero(keep != np.arange(len(keep)))
-        j = int(lead[0]) if lead.size else len(keep)
-        rest, ids = keep[j:], self.idx[keep[j:]]
-        if rest.size:
-            c, kx = self.covariance(rest), self.k[rest]
-            l21, up = self.fac[rest, :j], self.fac[:j, rest]
-            self.fac[:j, j : len(keep)] = up
-            self.idx = self.idx[:j]
-            self._rows(j, ids, c, kx, r[j:], None if u is None else u[j:], what, l21)
-        self.idx = self.idx[: len(keep)]
+        n = len(keep)
+        lead = np.flatnonzero(keep != np.arange(n))
+        j = int(lead[0]) if lead.size else n
+        l11 = np.empty((n, n))
+        l11[:j, :j] = self._lower_rows(np.arange(j), j)
+        l21 = self._lower_rows(keep[j:], j)
+        self.cc[:n, :n] = self.cc[np.ix_(keep, keep)]
+        self.k[:n] = self.k[keep]
+        if j < n:
+            schur = self.cc[j:n, j:n] - l21 @ l21.T
+            rhs = _rhs(self.k[j:n], None if u is None else u[j:]) - l21 @ self.wz[:j]
+            l22 = _cholesky(schur, r[j:], what)
+            self.wz[j:n] = _solve_lower(l22, rhs)
+            l11[j:, :j], l11[j:, j:] = l21, l22
+        self.l11, self.idx = l11, self.idx[keep]
+        if len(self.tail) < len(self.cc) - n:
+            self.tail = np.empty((len(self.cc) - n, len(self.cc)))
         self.terms[2] = prior_var
-        self._add_terms(0, len(keep))
-        self.base = len(keep)
+        self._add_terms(0, n)
+        self.base = n
 
-    def _rows(
-        self,
-        s: int,
-        new: Index,
-        d: Array,
-        kx: Array,
-        r: Array,
-        u: Array | None,
-        what: tuple[str, str],
-        l21: Array | None = None,
-    ) -> None:
-        """Rows ``s:`` of the factor for readings ``new`` after the first ``s``: ``l21 (q,
-        s)`` their rows of ``L`` below those (``L^-1`` of their covariances with them), ``d``
-        their covariance (noise included), ``kx`` with the cells."""
-        q, cells, f = len(new), kx.shape[1], self.fac
-        rhs = np.empty((q, cells + 2))
-        rhs[:, :cells], rhs[:, cells] = kx, 1.0
-        rhs[:, cells + 1] = np.nan if u is None else u
-        schur = d
-        if l21 is not None and s:
-            schur = d - l21 @ l21.T
-            rhs -= l21 @ self.wz[:s]
-            f[s : s + q, :s] = l21
-        l22 = _cholesky(schur, r, what)
-        self.wz[s : s + q] = blas.dtrsm(1.0, l22.T, rhs.T, side=1, lower=0).T  # l22^-1 rhs
-        f[s : s + q, s : s + q] = np.where(_lower(q), l22, d)  # L on and below, C above
-        self.cdiag[s : s + q] = np.diag(d)
-        self.k[s : s + q] = kx
-        self.idx = np.concatenate([self.idx[:s], new])
+    def _lsolve(self, b: Array) -> Array:
+        """``(L^-1 b)'`` for ``b (s, q)`` (C order): blockwise forward substitution, ``l11``
+        read in place (BLAS trsm from the right on transposes: no copy of it)."""
+        s, s0 = len(b), len(self.l11)
+        x = np.empty((b.shape[1], s))
+        x[:, :s0] = blas.dtrsm(1.0, self.l11.T, b[:s0].T, side=1, lower=0)
+        if s > s0:
+            rows = self.tail[: s - s0]
+            rest = b[s0:].T - x[:, :s0] @ rows[:, :s0].T
+            x[:, s0:] = blas.dtrsm(1.0, rows[:, s0:s].T, rest, side=1, lower=0)
+        return x
+
+    def _lower_rows(self, pos: Index, cols: int) -> Array:
+        """Rows ``pos`` of ``L``, columns ``:cols`` (each row's part on or below the
+        diagonal is what a caller may read)."""
+        s0 = len(self.l11)
+        out = np.empty((len(pos), cols))
+        head = pos < s0
+        out[head, : min(cols, s0)] = self.l11[pos[head], : min(cols, s0)]
+        out[~head] = self.tail[pos[~head] - s0, :cols]
+        return out
 
     def _add_terms(self, a: int, b: int) -> None:
         """Add rows ``a:b`` of ``wz`` to the terms (``terms[2]`` holds the variance so far;
@@ -245,29 +257,33 @@ class Block:
             self.terms[:2] += z.T[::-1] @ w
         self.terms[2] -= np.einsum("ij,ij->j", w, w)
 
-    def covariance(self, keep: Index) -> Array:
-        """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
-        a = self.fac[np.ix_(keep, keep)]
-        c = np.where(keep[:, None] < keep[None, :], a, a.T)  # C lies above the diagonal
-        c.ravel()[:: len(keep) + 1] = self.cdiag[keep]
-        return c
-
     def _reserve(self, cap: int) -> None:
-        s = self.size
-        fac = np.empty((cap, cap))
-        fac[:s, :s] = self.fac[:s, :s]
-        self.fac = fac
-        for name in ("k", "wz", "cdiag"):
+        s, s0 = self.size, len(self.l11)
+        cc = np.empty((cap, cap))
+        cc[:s, :s] = self.cc[:s, :s]
+        tail = np.empty((cap - s0, cap))
+        tail[: s - s0, :s] = self.tail[: s - s0, :s]
+        self.cc, self.tail = cc, tail
+        for name in ("k", "wz"):
             a = getattr(self, name)
-            b = np.empty((cap, *a.shape[1:]))
-            b[:s] = a[:s]
-            setattr(self, name, b)
+            grown = np.empty((cap, a.shape[1]))
+            grown[:s] = a[:s]
+            setattr(self, name, grown)
 
 
-@lru_cache(maxsize=64)
-def _lower(q: int) -> NDArray[np.bool_]:
-    """The mask of the lower triangle (diagonal included) of ``q x q`` matrices."""
-    return np.tri(q, dtype=bool)
+def _rhs(kx: Array, u: Array | None) -> Array:
+    """``[kx, 1, u]`` (NaN for ``u`` without values), the right-hand sides of a block."""
+    q, cells = kx.shape
+    out = np.empty((q, cells + 2))
+    out[:, :cells], out[:, cells] = kx, 1.0
+    out[:, cells + 1] = np.nan if u is None else u
+    return out
+
+
+def _solve_lower(low: Array, rhs: Array) -> Array:
+    """``low^-1 rhs`` for a C-order lower factor (BLAS trsm from the right on transposes)."""
+    out: Array = blas.dtrsm(1.0, low.T, rhs.T, side=1, lower=0).T
+    return out
 
 
 def _cholesky(a: Array, r: Array, what: tuple[str, str]) -> Array:
@@ -390,9 +406,10 @@ def groups(centres: Array, side: float) -> tuple[list[bytes], list[Index], Array
 
 
 def block_bytes(m: int, cells: int) -> int:
-    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``)."""
+    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``):
+    covariance, factor and rows of :class:`Block`."""
     cap = 3 * m // 2 + max(16, 3 * m // 4)
-    return 8 * (cap * cap + 2 * cap * cells)
+    return 8 * (2 * cap * cap + m * m + 2 * cap * (cells + 2))
 
 
 __all__ = ["Block", "MapCache", "Store", "block_bytes", "entries", "groups", "keys", "nearest"]
