@@ -60,7 +60,14 @@ from fieldsense.errors import InputError
 from fieldsense.evaluation.flight import FlightScore
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
-from fieldsense.gp.fusion import condition_in_chunks, dropped_line, extent, observations, within
+from fieldsense.gp.fusion import (
+    CHUNK,
+    condition_in_chunks,
+    dropped_line,
+    extent,
+    observations,
+    within,
+)
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import area_from_config, describe, prior_from_config
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
@@ -170,15 +177,16 @@ def evaluate_flight(
         raise InputError(f"{where}: no readings to score")
     static, mobile = _split(readings)
     margin = cfg.area.margin
-    obs_s, keep_s = within(observations(static.poses(), static.value, cfg, where), area, margin)
-    obs_m, keep_m = within(observations(mobile.poses(), mobile.value, cfg, where), area, margin)
+    parts_s, keep_s = _observations(static, cfg, area, where)
+    parts_m, keep_m = _observations(mobile, cfg, area, where)
     dropped = int(np.sum(~keep_s) + np.sum(~keep_m))
     if dropped and announce is not None:
         announce(dropped_line(dropped, margin))
     static, mobile = static.take(np.flatnonzero(keep_s)), mobile.take(np.flatnonzero(keep_m))
     if len(mobile) == 0 and len(static) == 0:
         raise InputError(f"{where}: no reading lies within [area].margin of the area")
-    lower, upper = extent([obs_s.footprint, obs_m.footprint], area)
+    lower, upper = extent([p.footprint for p in parts_s + parts_m], area)
+    obs_s, obs_m = Readings.concat(parts_s), Readings.concat(parts_m)
     make = prior or (lambda lo, hi: prior_from_config(cfg, lo, hi))
     post = make(lower, upper)
     if announce is not None:
@@ -223,6 +231,28 @@ def _over_time(
         rmse = np.sqrt(np.mean((mean[cells] - truth[cells]) ** 2))
         curves[k] = (rmse, np.sqrt(max(var, 0.0)), done)
     return post, curves
+
+
+def _observations(
+    table: ReadingsTable, cfg: Config, area: Area, where: str
+) -> tuple[list[Readings], NDArray[np.bool_]]:
+    """The table's rows as readings (:func:`~fieldsense.gp.fusion.observations`) within
+    ``[area].margin`` (:func:`~fieldsense.gp.fusion.within`), computed :data:`CHUNK` rows at
+    a time so that the footprints' temporaries stay small: the kept readings of each chunk,
+    and the mask of the rows kept. A refusal names the row of the whole table."""
+    chunks = [np.arange(k, min(k + CHUNK, len(table))) for k in range(0, len(table), CHUNK)]
+    parts, keep = [], []
+    for rows in chunks or [np.arange(0)]:
+        part = table.take(rows)
+        try:
+            obs = observations(part.poses(), part.value, cfg, where)
+        except InputError:  # the same refusal, with the row and counts of the whole table
+            observations(table.poses(), table.value, cfg, where)
+            raise
+        obs, kept = within(obs, area, cfg.area.margin)
+        parts.append(obs)
+        keep.append(kept)
+    return parts, np.concatenate(keep)
 
 
 def _split(readings: ReadingsTable) -> tuple[ReadingsTable, ReadingsTable]:
