@@ -73,7 +73,7 @@ NEIGHBOURS = 256
 VECCHIA = 32
 TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.tables)
 _VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
-_BLOCK_POINTS = 4096  # most targets per solve (memory: targets x m doubles)
+_BLOCK_POINTS = 1024  # most targets per solve (memory: targets x m doubles, cache-sized)
 _CACHE_BYTES = 1 << 30  # most memory for the factors a map cache keeps (estimated up front)
 """Bytes: a lineage's grid blocks keep their factors when the estimate fits."""
 LOCAL_FLOOR = 0.1

@@ -42,7 +42,7 @@ _SEEN = 4096  # most unregistered shapes counted (rare shapes: tilted readings)
 _QUANTUM = 1e-7  # m: node offsets equal to this are the same shape
 _DIRECTIONS = 4
 _CHECKS = 400
-_CHUNK = 2_000_000
+_CHUNK = 1 << 18  # elements per temporary of the exact sums (cache-sized)
 
 
 @dataclass(frozen=True)
