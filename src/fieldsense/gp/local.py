@@ -415,19 +415,19 @@ class LocalPosterior(Posterior):
         adds = np.unique(np.concatenate([add for _, _, add in grows]))
         held = np.unique(np.concatenate([blk.idx for _, blk, _ in grows] + [adds]))
         g = self._cov(obs, held[:, None], obs, adds[None, :])
-        ia = np.concatenate([np.repeat(add, len(members_of[b])) for b, _, add in grows])
-        ib = np.concatenate([np.tile(members_of[b], len(add)) for b, _, add in grows])
-        kx_all = self._cov(obs, ia, t, ib)
+        cells = np.concatenate([members_of[b] for b, _, _ in grows])
+        kx_all = self._cov(obs, adds[:, None], t, cells[None, :])
         done = 0
         for b, blk, add in grows:
-            cells = len(members_of[b])
-            kx = kx_all[done : done + add.size * cells].reshape(add.size, cells)
-            done += add.size * cells
+            at = np.searchsorted(adds, add)
+            mine = np.arange(done, done + len(members_of[b]))
+            done += len(members_of[b])
             s = blk.size
             rows = np.searchsorted(held, np.concatenate([blk.idx, add]))
-            bd = g[np.ix_(rows, np.searchsorted(adds, add))]
+            bd = g[np.ix_(rows, at)]
             d = bd[s:]
             d.ravel()[:: add.size + 1] += r[add]  # d: contiguous rows of bd
+            kx = kx_all[np.ix_(at, mine)]
             blk.grow(add, bd[:s], d, kx, r[add], None if u is None else u[add], _WHAT)
 
     def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:
