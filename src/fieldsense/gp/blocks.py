@@ -209,11 +209,16 @@ class Block:
         j = int(lead[0]) if lead.size else n
         l11 = np.empty((n, n))
         l11[:j, :j] = self._lower_rows(np.arange(j), j)
-        l21 = self._lower_rows(keep[j:], j)
-        self.cc[:n, :n] = self.cc[np.ix_(keep, keep)]
-        self.k[:n] = self.k[keep]
+        rest = keep[j:]
+        l21 = self._lower_rows(rest, j)
+        rows = np.take(self.cc, rest, axis=0)  # the prefix's covariances stay in place
+        cc = self.cc
+        cc[j:n, :j] = rows[:, :j]
+        cc[:j, j:n] = rows[:, :j].T
+        cc[j:n, j:n] = np.take(rows, rest, axis=1)
+        self.k[j:n] = self.k[rest]
         if j < n:
-            schur = self.cc[j:n, j:n] - l21 @ l21.T
+            schur = cc[j:n, j:n] - l21 @ l21.T
             rhs = _rhs(self.k[j:n], None if u is None else u[j:]) - l21 @ self.wz[:j]
             l22 = _cholesky(schur, r[j:], what)
             self.wz[j:n] = _solve_lower(l22, rhs)
