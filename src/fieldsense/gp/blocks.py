@@ -155,11 +155,13 @@ class Block:
         prior_var: Array,
         top: tuple[Array, Index],
         what: tuple[str, str],
+        cap: int | None = None,
     ) -> Block:
         """From the covariance ``c`` of readings ``idx`` (noise included) and ``kx`` with the
-        cells; ``r`` their noise variances (pivots' floor), ``u`` residuals."""
+        cells; ``r`` their noise variances (pivots' floor), ``u`` residuals; room for ``cap``
+        readings (default half as many again)."""
         s, cells = len(idx), kx.shape[1]
-        cap = s + max(16, s // 2)
+        cap = max(cap or 0, s + max(16, s // 2))
         cc, k, wz = np.empty((cap, cap)), np.empty((cap, cells)), np.empty((cap, cells + 2))
         l11 = _cholesky(c, r, what)
         cc[:s, :s], k[:s] = c, kx

@@ -302,11 +302,16 @@ class LocalPosterior(Posterior):
         if not self.has_values:
             u = None
         m = min(self.neighbours, n)
-        if m == n:
-            out = self._solve(obs, r, u, np.arange(n), t, prior_var)
+        cache = self.cache if grid is not None else None
+        if m == n:  # every reading conditions every target
+            cap = self.neighbours + 32
+            if cache is None or 16 * cap * (len(t) + 2 + cap) > _CACHE_BYTES:
+                out = self._solve(obs, r, u, np.arange(n), t, prior_var)
+            else:
+                shapes = len(self.tables.shapes)  # a new table: covariances computed afresh
+                out = self._whole(cache, (grid, u is None, self.mean, shapes), t, prior_var, cap)
             return out[0], out[1], out[2]
         side = self._side(t, grid)
-        cache = self.cache if grid is not None else None
         if cache is not None:
             if cache.start(self.parts, (grid, side, u is None, self.mean, m)):
                 assert cache.out is not None
@@ -448,14 +453,43 @@ class LocalPosterior(Posterior):
         fit = self.model.range / math.sqrt(2.0) / cell
         return cell * (min(b, 2.0 ** math.floor(math.log2(fit))) if fit >= 1 else 1.0)
 
-    def _build(self, nb: Index, top: tuple[Array, Index], t: _Set, prior_var: Array) -> Block:
+    def _build(
+        self,
+        nb: Index,
+        top: tuple[Array, Index],
+        t: _Set,
+        prior_var: Array,
+        cap: int | None = None,
+    ) -> Block:
         """A kept block conditioned on readings ``nb``, checked (see :meth:`_solve`)."""
         obs, r, u = self._uses_values()
         c = self._cov(obs, nb[:, None], obs, nb[None, :])
         c[np.diag_indices_from(c)] += r[nb]
         kx = self._cov(obs, nb[:, None], t, np.arange(len(t))[None, :])
-        blk = Block.build(nb, c, kx, r[nb], None if u is None else u[nb], prior_var, top, _WHAT)
+        uu = None if u is None else u[nb]
+        blk = Block.build(nb, c, kx, r[nb], uu, prior_var, top, _WHAT, cap)
         return self._checked(blk)
+
+    def _whole(
+        self, cache: MapCache, layout: tuple[object, ...], t: _Set, prior_var: Array, cap: int
+    ) -> Array:
+        """The terms at every target given every reading (at most ``neighbours`` of them):
+        one :class:`Block` of all targets, kept along the lineage and grown by the readings
+        since the last map (room for ``cap`` readings)."""
+        n = len(self)
+        if cache.start(self.parts, layout):
+            assert cache.out is not None
+            return cache.out
+        blk = cache.blocks.get(b"")
+        if isinstance(blk, Block) and 0 < cache.n == blk.size < n:
+            _, r, u = self._uses_values()
+            self._grow_all([(0, blk, np.arange(cache.n, n))], [np.arange(len(t))], t, r, u)
+            self._checked(blk)
+        else:
+            none = (np.zeros(0), np.zeros(0, dtype=np.int64))
+            blk = cache.blocks[b""] = self._build(np.arange(n), none, t, prior_var, cap)
+        cache.n, cache.out = n, blk.terms.copy()
+        return cache.out
 
     def _uses_values(self) -> tuple[_Set, Array, Array | None]:
         obs, r, u = self._all
