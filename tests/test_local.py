@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from fieldsense._typing import Array
 from fieldsense.config import Config, SolverConfig
 from fieldsense.geometry.area import Area
 from fieldsense.geometry.poses import Poses
@@ -20,7 +21,7 @@ from fieldsense.gp.fusion import within
 from fieldsense.gp.local import LocalPosterior
 from fieldsense.gp.prior import describe, make_prior
 from fieldsense.gp.spectral import SpectralPosterior
-from fieldsense.gp.tables import Tables
+from fieldsense.gp.tables import Lookup, Tables
 from fieldsense.sensing.readings import Readings, observe
 from fieldsense.sensing.sensors import InfraredSensor, PointSensor
 
@@ -243,3 +244,116 @@ def test_a_shape_seen_in_small_batches_gets_its_table() -> None:
     shapes = post._all[0].shapes
     assert np.all(shapes == shapes[0])
     assert shapes[0] > 0
+
+
+def _dense_terms(c: Array, k: Array, u: Array, prior_var: Array) -> Array:
+    """The three rows of Eqs. 4-5 from their definition, by numpy.linalg.solve on ``c``."""
+    sol = np.linalg.solve(c, k)
+    return np.array([u @ sol, np.ones(len(c)) @ sol, prior_var - np.sum(k * sol, axis=0)])
+
+
+def test_block_grown_and_refreshed_equals_its_definition() -> None:
+    """gp.blocks.Block against numpy.linalg.solve on the covariance of the block's readings:
+    built on 40 readings, grown by batches of 7 (rows appended to the factor), refreshed to
+    a subset that keeps a prefix (the factor's first rows kept, the rest refactored), grown
+    again; its terms equal Eqs. 4-5 given exactly its readings after every step."""
+    rng = np.random.default_rng(11)
+    model = make_model("exponential", 1.0, 0.646, 0.0)
+    xy, cells = rng.uniform(0.0, 2.0, (90, 2)), rng.uniform(0.5, 1.5, (16, 2))
+    c_all = model.matrix(xy, nugget=False) + 0.25 * np.eye(90)
+    k_all = model.smooth_covariance(np.linalg.norm(xy[:, None] - cells[None], axis=2))
+    u_all, r_all, pv = rng.normal(size=90), np.full(90, 0.25), np.full(16, model.sill)
+    what, none = ("local solver", "fix"), (np.zeros(0), np.zeros(0, dtype=np.int64))
+
+    def check(blk: Block) -> None:
+        i = blk.idx
+        want = _dense_terms(c_all[np.ix_(i, i)], k_all[i], u_all[i], pv)
+        assert np.max(np.abs(blk.terms - want)) < 1e-10
+
+    idx = np.arange(40)
+    blk = Block.build(idx, c_all[:40, :40], k_all[:40], r_all[:40], u_all[:40], pv, none, what)
+    check(blk)
+    for s in range(40, 75, 7):
+        new = np.arange(s, s + 7)
+        b, d = c_all[np.ix_(blk.idx, new)], c_all[np.ix_(new, new)]
+        blk.grow(new, b, d, k_all[new], r_all[new], u_all[new], what)
+        check(blk)
+    assert blk.size == 75
+    keep = np.concatenate([np.arange(12), rng.permutation(np.arange(13, 75))[:30]])
+    ids = blk.idx[keep]
+    blk.refresh(keep, r_all[ids], u_all[ids], pv, what)
+    assert np.array_equal(blk.idx, ids)
+    check(blk)
+    new = np.arange(75, 90)
+    blk.grow(
+        new,
+        c_all[np.ix_(blk.idx, new)],
+        c_all[np.ix_(new, new)],
+        k_all[new],
+        r_all[new],
+        u_all[new],
+        what,
+    )
+    check(blk)
+
+
+def test_lookup_equals_numpy_interp() -> None:
+    """gp.tables.Lookup against numpy.interp (the oracle) on uneven nodes, at the nodes,
+    next to them and beyond both ends."""
+    rng = np.random.default_rng(12)
+    grid = np.concatenate([[0.0], np.cumsum(rng.uniform(0.01, 0.2, 300))])
+    values = np.cos(grid) + rng.normal(0, 0.01, grid.size)
+    d = np.concatenate(
+        [
+            rng.uniform(-1.0, grid[-1] + 1.0, 20000),
+            grid,
+            np.nextafter(grid, -1.0),
+            np.nextafter(grid, 99.0),
+        ]
+    )
+    got = Lookup.build(grid, values)(d)
+    assert np.max(np.abs(got - np.interp(d, grid, values))) < 1e-12
+
+
+def test_maps_up_to_neighbours_readings_along_a_flight_are_exact() -> None:
+    """Up to ``neighbours`` readings every reading conditions every cell; along a stream of
+    batches the lineage keeps one factor and grows it. Point readings (exact covariances):
+    each map equals the dense oracle's to 1e-9; infrared readings whose shape gets its table
+    only at the second batch: each map equals a fresh posterior's to 1e-10."""
+    model, obs = _points("matern32", 120, 13)
+    post = LocalPosterior.prior(model, LOWER, UPPER, mean=0.3)
+    for k in range(30, 121, 30):
+        post = post.condition(obs[k - 30 : k])
+        got = post.predict(AREA)
+        want = DensePosterior(model, 0.3).condition(obs[:k]).predict(AREA)
+        assert np.max(np.abs(got.mean - want.mean)) < 1e-9
+        assert np.max(np.abs(got.std - want.std)) < 1e-9
+    assert isinstance(post.cache.blocks.get(b""), Block)
+    model, ir = _readings("exponential", 93, 14)
+    post = LocalPosterior.prior(model, LOWER, UPPER, mean=0.3)
+    for k in (31, 62, 93):
+        post = post.condition(ir[k - 31 : k])
+        got = post.predict(AREA)
+        fresh = LocalPosterior.prior(model, LOWER, UPPER, mean=0.3).condition(ir[:k])
+        want = fresh.predict(AREA)
+        assert np.max(np.abs(got.mean - want.mean)) < 1e-10
+        assert np.max(np.abs(got.std - want.std)) < 1e-10
+
+
+def test_known_mean_maps_do_not_compute_the_vecchia_summary() -> None:
+    """The summary is computed when first asked for: a known-mean map along a flight does
+    not need it; asked for later, it equals the summary computed batch by batch (the same
+    Vecchia increments, summed in another grouping: 1e-9 relative)."""
+    model, obs = _points("exponential", 400, 15)
+    post = LocalPosterior.prior(model, LOWER, UPPER, neighbours=48, mean=0.3)
+    eager = LocalPosterior.prior(model, LOWER, UPPER, neighbours=48, mean=0.3)
+    for k in range(100, 401, 100):
+        post = post.condition(obs[k - 100 : k])
+        post.predict(AREA)
+        assert "summary" not in post.__dict__
+        eager = eager.condition(obs[k - 100 : k])
+        _ = eager.summary
+    lazy, want = post.summary, eager.summary
+    assert lazy.n == want.n == 400
+    for name in ("logdet", "uu", "u1", "oo"):
+        assert getattr(lazy, name) == pytest.approx(getattr(want, name), rel=1e-9)
