@@ -39,6 +39,7 @@ def test_chunks_equal_the_whole_table() -> None:
     assert np.array_equal(
         np.concatenate([p.footprint.weights for p in parts]), whole.footprint.weights
     )
+    assert whole.values is not None
     assert np.array_equal(
         np.concatenate([p.values for p in parts if p.values is not None]), whole.values
     )
