@@ -185,7 +185,8 @@ def evaluate_flight(
     static, mobile = static.take(np.flatnonzero(keep_s)), mobile.take(np.flatnonzero(keep_m))
     if len(mobile) == 0 and len(static) == 0:
         raise InputError(f"{where}: no reading lies within [area].margin of the area")
-    lower, upper = extent([p.footprint for p in parts_s + parts_m], area)
+    corners = np.array([extent([p.footprint], area) for p in parts_s + parts_m])
+    lower, upper = corners[:, 0].min(axis=0), corners[:, 1].max(axis=0)  # extent() of all
     obs_s, obs_m = Readings.concat(parts_s), Readings.concat(parts_m)
     make = prior or (lambda lo, hi: prior_from_config(cfg, lo, hi))
     post = make(lower, upper)
