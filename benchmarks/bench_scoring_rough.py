@@ -11,8 +11,9 @@ posterior variance every ``platform.decision_period_s`` = 1 s (901 evaluations) 
 final maps; the local solver keeps every grid block's factor and grows it by the readings
 that enter the block's nearest since the previous evaluation (``gp/blocks.py``). Target
 (issue 11): <= 10 s. Each kernel
-runs in a fresh process with BLAS pinned to one thread; wall and CPU time, peak memory and
-the load average are printed (the machine may be shared).
+runs in a fresh process with BLAS pinned to one thread; wall and CPU time (and the system
+part of it: first touches of fresh memory), peak memory and the load average are printed,
+per run and as medians (the machine may be shared).
 """
 
 from __future__ import annotations
@@ -58,10 +59,14 @@ def run_one(kernel: str, duration: float) -> dict[str, float | str]:
     assert values is not None
     table = ReadingsTable.from_arrays(t, poses.position, values)
     lines: list[str] = []
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
     t0, c0 = time.perf_counter(), time.process_time()
     score = evaluate_flight(cfg, table, truth, announce=lines.append)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
     return {
+        "sys_s": r1.ru_stime - r0.ru_stime,
+        "load": os.getloadavg()[0],
         "kernel": kernel,
         "solver": score.solver,
         "line": lines[-1] if lines else "",
@@ -114,6 +119,12 @@ def main() -> None:
             f"CPU {cpu:.1f} s, peak {max(float(r['rss_gb']) for r in rs):.2f} GB; final RMSE "
             f"{float(rs[0]['rmse']):.3f} degC (target <= {TARGET_S:g} s: {verdict})"
         )
+        each = ", ".join(
+            f"{float(r['wall_s']):.1f}/{float(r['cpu_s']):.1f}/{float(r['sys_s']):.1f}"
+            f" (load {float(r['load']):.1f})"
+            for r in rs
+        )
+        print(f"  {kernel:12s} runs, wall/CPU/of which system s: {each}")
 
 
 if __name__ == "__main__":
