@@ -227,6 +227,7 @@ class Lookup:
     slope: Array
     step: float
     first: NDArray[np.intp]
+    after: Array
 
     @classmethod
     def build(cls, grid: Array, values: Array) -> Lookup:
@@ -237,16 +238,26 @@ class Lookup:
         buckets = np.arange(math.floor((grid[-1] - grid[0]) / step) + 3) * step + grid[0]
         first = np.clip(np.searchsorted(grid, buckets, side="right") - 1, 0, len(grid) - 2)
         slope = np.append(np.diff(values) / gaps, 0.0)
-        return cls(np.append(grid, np.inf), np.append(values, values[-1]), slope, step, first)
+        after = np.append(grid[1:], [np.inf, np.inf])  # after[i] = grid[i + 1]
+        return cls(
+            np.append(grid, np.inf), np.append(values, values[-1]), slope, step, first, after
+        )
 
     def __call__(self, d: Array) -> Array:
         """The interpolated values at distances ``d`` (any shape; below ``grid[0]`` read as
         ``grid[0]``, beyond the last node as the last node)."""
         g = self.grid
-        x = np.asarray(np.clip(d, g[0], g[-2]), dtype=np.float64)
-        i = self.first[((x - g[0]) * (1.0 / self.step)).astype(np.intp)]
-        i += x >= g[i + 1]
-        out: Array = (x - g[i]) * self.slope[i] + self.values[i]
+        if g[0] == 0.0 and not np.any(d < 0.0):  # distances: no lower clamp, no shift
+            x = np.minimum(d, g[-2])
+            b = x * (1.0 / self.step)
+        else:
+            x = np.clip(d, g[0], g[-2])
+            b = (x - g[0]) * (1.0 / self.step)
+        i = self.first[b.astype(np.intp)]
+        i += x >= self.after[i]
+        out: Array = x - g[i]
+        out *= self.slope[i]
+        out += self.values[i]
         return out
 
 
