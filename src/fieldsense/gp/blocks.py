@@ -413,10 +413,11 @@ def groups(centres: Array, side: float) -> tuple[list[bytes], list[Index], Array
 
 
 def block_bytes(m: int, cells: int) -> int:
-    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``):
-    covariance, factor and rows of :class:`Block`."""
-    cap = 3 * m // 2 + max(16, 3 * m // 4)
-    return 8 * (2 * cap * cap + m * m + 2 * cap * (cells + 2))
+    """Most memory a kept block of ``cells`` cells reaches: built on its ``m`` nearest with
+    room for ``m / 2`` more (it is refreshed before it needs more), its covariance, factor
+    (leading part and appended rows) and rows of :class:`Block`."""
+    cap = m + max(16, m // 2)
+    return 8 * (cap * cap + (cap - m) * cap + m * m + 2 * cap * (cells + 2))
 
 
 __all__ = ["Block", "MapCache", "Store", "block_bytes", "entries", "groups", "keys", "nearest"]
