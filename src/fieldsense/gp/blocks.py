@@ -23,16 +23,17 @@ Along a flight (posteriors each conditioned on more readings than the last) a
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
+from scipy.linalg import blas, lapack
 from scipy.spatial import cKDTree
 
 from fieldsense._typing import Array
-from fieldsense.gp.numerics import cholesky
+from fieldsense.gp.numerics import NumericalError, check_pivots
 from fieldsense.gp.tables import IRREGULAR, Tables
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
@@ -101,18 +102,21 @@ def entries(
 
 @dataclass
 class Block:
-    """One block's readings ``idx`` and factor: the lower triangle of ``fac`` is ``L`` (``C =
-    L L'``, noise included), its strict upper triangle ``C`` itself (diagonal ``cdiag``);
-    rows of the cross covariances ``k`` and of ``w = L^-1 k``; ``zu = L^-1 u``, ``z1 = L^-1 1``;
-    ``terms`` the three rows of Eqs. 4-5 at the block's cells; ``top`` its ``m`` nearest."""
+    """One block's readings ``idx`` (``s`` of them), their covariance ``cc`` (noise
+    included, ``[:s, :s]``) and its Cholesky factor ``C = L L'`` in two parts: ``l11``, the
+    lower factor of the first ``s0 = len(l11)`` readings (contiguous: solves read it in
+    place), and ``tail``, whose row ``i`` holds ``L[s0 + i, :s0 + i + 1]`` (the rows appended
+    since). Rows of the cross covariances ``k`` and of ``wz = L^-1 [k, 1, u]`` (:attr:`w`,
+    :attr:`z1`, :attr:`zu`); ``terms`` the three rows of Eqs. 4-5 at the block's cells;
+    ``top`` its ``m`` nearest; ``base`` its size at the last refresh. Only the lower
+    triangles of ``l11`` and of the tail's last columns are read."""
 
     idx: Index
-    fac: Array
-    cdiag: Array
+    cc: Array
+    l11: Array
+    tail: Array
     k: Array
-    w: Array
-    zu: Array
-    z1: Array
+    wz: Array
     terms: Array
     top: tuple[Array, Index]
     base: int
@@ -121,8 +125,24 @@ class Block:
     def size(self) -> int:
         return len(self.idx)
 
+    @property
+    def w(self) -> Array:
+        """Rows of ``L^-1 k``."""
+        return self.wz[:, :-2]
+
+    @property
+    def z1(self) -> Array:
+        """``L^-1 1``."""
+        return self.wz[:, -2]
+
+    @property
+    def zu(self) -> Array:
+        """``L^-1 u`` (NaN without values)."""
+        return self.wz[:, -1]
+
     def nbytes(self) -> int:
-        return int(self.fac.nbytes + self.k.nbytes + self.w.nbytes)
+        parts = (self.cc, self.l11, self.tail, self.k, self.wz)
+        return int(sum(a.nbytes for a in parts))
 
     @classmethod
     def build(
@@ -135,31 +155,21 @@ class Block:
         prior_var: Array,
         top: tuple[Array, Index],
         what: tuple[str, str],
+        cap: int | None = None,
     ) -> Block:
         """From the covariance ``c`` of readings ``idx`` (noise included) and ``kx`` with the
-        cells; ``r`` their noise variances (pivots' floor), ``u`` residuals."""
+        cells; ``r`` their noise variances (pivots' floor), ``u`` residuals; room for ``cap``
+        readings (default half as many again)."""
         s, cells = len(idx), kx.shape[1]
-        cap = s + max(16, s // 2)
-        fac, k, w = np.zeros((cap, cap)), np.zeros((cap, cells)), np.zeros((cap, cells))
-        chol = cholesky(c, r, *what)
-        iu = np.triu_indices(s, 1)
-        fac[:s, :s] = chol
-        fac[iu] = c[iu]
-        cdiag = np.zeros(cap)
-        cdiag[:s] = np.diag(c)
-        k[:s] = kx
-        w[:s] = linalg.solve_triangular(chol, kx, lower=True, check_finite=False)
-        zu, z1 = np.zeros(cap), np.zeros(cap)
-        z1[:s] = linalg.solve_triangular(chol, np.ones(s), lower=True, check_finite=False)
-        zu[:s] = (
-            linalg.solve_triangular(chol, u, lower=True, check_finite=False)
-            if u is not None
-            else np.nan
-        )
-        terms = np.empty((3, cells))
-        terms[0], terms[1] = zu[:s] @ w[:s], z1[:s] @ w[:s]
-        terms[2] = prior_var - np.einsum("ij,ij->j", w[:s], w[:s])
-        return cls(idx, fac, cdiag, k, w, zu, z1, terms, top, s)
+        cap = max(cap or 0, s + max(16, s // 2))
+        cc, k, wz = np.empty((cap, cap)), np.empty((cap, cells)), np.empty((cap, cells + 2))
+        l11 = _cholesky(c, r, what)
+        cc[:s, :s], k[:s] = c, kx
+        wz[:s] = _solve_lower(l11, _rhs(kx, u))
+        blk = cls(idx, cc, l11, np.empty((cap - s, cap)), k, wz, np.empty((3, cells)), top, s)
+        blk.terms[2] = prior_var
+        blk._add_terms(0, s)
+        return blk
 
     def grow(
         self,
@@ -171,55 +181,130 @@ class Block:
         u: Array | None,
         what: tuple[str, str],
     ) -> None:
-        """Append readings ``new``: ``b`` their covariances with ``idx``, ``d`` among them
-        (noise included), ``kx`` with the cells; ``r``, ``u`` as in :meth:`build`."""
-        s, q = self.size, len(new)
-        if s + q > self.fac.shape[0]:
+        """Append readings ``new``: ``b (s, q)`` their covariances with ``idx``, ``d`` among
+        them (noise included), ``kx`` with the cells; ``r``, ``u`` as in :meth:`build`."""
+        s, q, s0 = self.size, len(new), len(self.l11)
+        if s + q > len(self.cc):
             self._reserve(s + q + max(16, (s + q) // 2))
-        chol = self.fac[:s, :s]
-        l21 = linalg.solve_triangular(chol, b, lower=True, check_finite=False).T
-        l22 = cholesky(d - l21 @ l21.T, r, *what)
-        f = self.fac
-        f[s : s + q, :s], f[s : s + q, s : s + q] = l21, l22
-        f[:s, s : s + q] = b
-        iu = np.triu_indices(q, 1)
-        f[s + iu[0], s + iu[1]] = d[iu]
-        self.cdiag[s : s + q] = np.diag(d)
+        l21 = self._lsolve(np.ascontiguousarray(b))
+        schur = d - l21 @ l21.T
+        rhs = _rhs(kx, u) - l21 @ self.wz[:s]
+        l22 = _cholesky(schur, r, what)
+        self.wz[s : s + q] = _solve_lower(l22, rhs)
+        rows = self.tail[s - s0 : s - s0 + q]
+        rows[:, :s], rows[:, s : s + q] = l21, l22
+        cc = self.cc
+        cc[:s, s : s + q], cc[s : s + q, :s], cc[s : s + q, s : s + q] = b, b.T, d
         self.k[s : s + q] = kx
-        wn = linalg.solve_triangular(l22, kx - l21 @ self.w[:s], lower=True, check_finite=False)
-        self.w[s : s + q] = wn
-        z1 = linalg.solve_triangular(l22, 1.0 - l21 @ self.z1[:s], lower=True, check_finite=False)
-        zu = (
-            linalg.solve_triangular(l22, u - l21 @ self.zu[:s], lower=True, check_finite=False)
-            if u is not None
-            else np.full(q, np.nan)
-        )
-        self.z1[s : s + q], self.zu[s : s + q] = z1, zu
-        self.terms[0] += zu @ wn
-        self.terms[1] += z1 @ wn
-        self.terms[2] -= np.einsum("ij,ij->j", wn, wn)
         self.idx = np.concatenate([self.idx, new])
+        self._add_terms(s, s + q)
 
-    def covariance(self, keep: Index) -> Array:
-        """The kept covariance of readings at positions ``keep`` of ``idx`` (noise included)."""
-        a = self.fac[np.ix_(keep, keep)]
-        c = np.where(keep[:, None] < keep[None, :], a, a.T)  # C lies above the diagonal
-        c[np.diag_indices_from(c)] = self.cdiag[keep]
-        return c
+    def refresh(
+        self, keep: Index, r: Array, u: Array | None, prior_var: Array, what: tuple[str, str]
+    ) -> None:
+        """Condition on the readings at positions ``keep`` of ``idx`` alone (distinct), in
+        that order: the factor's rows of the longest prefix ``0, 1, ...`` that ``keep``
+        starts with stay as they are (they depend on those readings only), the rest are
+        refactored from the kept covariances; ``r``, ``u`` of the kept readings."""
+        n = len(keep)
+        lead = np.flatnonzero(keep != np.arange(n))
+        j = int(lead[0]) if lead.size else n
+        l11 = np.empty((n, n))
+        l11[:j, :j] = self._lower_rows(np.arange(j), j)
+        rest = keep[j:]
+        l21 = self._lower_rows(rest, j)
+        rows = np.take(self.cc, rest, axis=0)  # the prefix's covariances stay in place
+        cc = self.cc
+        cc[j:n, :j] = rows[:, :j]
+        cc[:j, j:n] = rows[:, :j].T
+        cc[j:n, j:n] = np.take(rows, rest, axis=1)
+        self.k[j:n] = self.k[rest]
+        if j < n:
+            schur = cc[j:n, j:n] - l21 @ l21.T
+            rhs = _rhs(self.k[j:n], None if u is None else u[j:]) - l21 @ self.wz[:j]
+            l22 = _cholesky(schur, r[j:], what)
+            self.wz[j:n] = _solve_lower(l22, rhs)
+            l11[j:, :j], l11[j:, j:] = l21, l22
+        self.l11, self.idx = l11, self.idx[keep]
+        if len(self.tail) < len(self.cc) - n:
+            self.tail = np.empty((len(self.cc) - n, len(self.cc)))
+        self.terms[2] = prior_var
+        self._add_terms(0, n)
+        self.base = n
+
+    def _lsolve(self, b: Array) -> Array:
+        """``(L^-1 b)'`` for ``b (s, q)`` (C order): blockwise forward substitution, ``l11``
+        read in place (BLAS trsm from the right on transposes: no copy of it)."""
+        s, s0 = len(b), len(self.l11)
+        x = np.empty((b.shape[1], s))
+        x[:, :s0] = blas.dtrsm(1.0, self.l11.T, b[:s0].T, side=1, lower=0)
+        if s > s0:
+            rows = self.tail[: s - s0]
+            rest = b[s0:].T - x[:, :s0] @ rows[:, :s0].T
+            x[:, s0:] = blas.dtrsm(1.0, rows[:, s0:s].T, rest, side=1, lower=0)
+        return x
+
+    def _lower_rows(self, pos: Index, cols: int) -> Array:
+        """Rows ``pos`` of ``L``, columns ``:cols`` (each row's part on or below the
+        diagonal is what a caller may read)."""
+        s0 = len(self.l11)
+        out = np.empty((len(pos), cols))
+        head = pos < s0
+        out[head, : min(cols, s0)] = self.l11[pos[head], : min(cols, s0)]
+        out[~head] = self.tail[pos[~head] - s0, :cols]
+        return out
+
+    def _add_terms(self, a: int, b: int) -> None:
+        """Add rows ``a:b`` of ``wz`` to the terms (``terms[2]`` holds the variance so far;
+        ``a = 0`` starts the two others)."""
+        w, z = self.wz[a:b, :-2], self.wz[a:b, -2:]
+        if a == 0:
+            self.terms[:2] = z.T[::-1] @ w
+        else:
+            self.terms[:2] += z.T[::-1] @ w
+        self.terms[2] -= np.einsum("ij,ij->j", w, w)
 
     def _reserve(self, cap: int) -> None:
-        s, cells = self.size, self.k.shape[1]
-        fac = np.zeros((cap, cap))
-        fac[:s, :s] = self.fac[:s, :s]
-        self.fac = fac
-        for name in ("k", "w"):
-            a = np.zeros((cap, cells))
-            a[:s] = getattr(self, name)[:s]
-            setattr(self, name, a)
-        for name in ("cdiag", "zu", "z1"):
-            v = np.zeros(cap)
-            v[:s] = getattr(self, name)[:s]
-            setattr(self, name, v)
+        s, s0 = self.size, len(self.l11)
+        cc = np.empty((cap, cap))
+        cc[:s, :s] = self.cc[:s, :s]
+        tail = np.empty((cap - s0, cap))
+        tail[: s - s0, :s] = self.tail[: s - s0, :s]
+        self.cc, self.tail = cc, tail
+        for name in ("k", "wz"):
+            a = getattr(self, name)
+            grown = np.empty((cap, a.shape[1]))
+            grown[:s] = a[:s]
+            setattr(self, name, grown)
+
+
+def _rhs(kx: Array, u: Array | None) -> Array:
+    """``[kx, 1, u]`` (NaN for ``u`` without values), the right-hand sides of a block."""
+    q, cells = kx.shape
+    out = np.empty((q, cells + 2))
+    out[:, :cells], out[:, cells] = kx, 1.0
+    out[:, cells + 1] = np.nan if u is None else u
+    return out
+
+
+def _solve_lower(low: Array, rhs: Array) -> Array:
+    """``low^-1 rhs`` for a C-order lower factor (BLAS trsm from the right on transposes)."""
+    out: Array = blas.dtrsm(1.0, low.T, rhs.T, side=1, lower=0).T
+    return out
+
+
+def _cholesky(a: Array, r: Array, what: tuple[str, str]) -> Array:
+    """Lower Cholesky factor of the symmetric ``a``, its pivots at least ``r / 2`` (as
+    :func:`fieldsense.gp.numerics.cholesky`; LAPACK called directly: these are small)."""
+    c, info = lapack.dpotrf(np.ascontiguousarray(a).T, lower=0, clean=1)  # a = c' c
+    if info != 0:
+        raise NumericalError(
+            f"{what[0]}: the readings' covariance is not positive definite in double "
+            f"precision; {what[1]}"
+        )
+    low: Array = c.T
+    check_pivots(np.diag(low), r, *what)
+    return low
 
 
 class Store:
@@ -306,9 +391,7 @@ class MapCache:
     def start(self, parts: tuple[tuple[Readings, Index], ...], layout: tuple[object, ...]) -> bool:
         """Keep the blocks if ``parts`` and ``layout`` continue the cached ones, else drop;
         true if the cached map is this one (no reading since)."""
-        prefix = len(parts) >= len(self.parts) and all(
-            a is b for a, b in zip(self.parts, parts, strict=False)
-        )
+        prefix = len(parts) >= len(self.parts) and all(map(operator.is_, self.parts, parts))
         if not prefix or layout != self.layout:
             self.blocks, self.n, self.out, self.groups = {}, 0, None, None
         same = prefix and layout == self.layout and len(parts) == len(self.parts)
@@ -330,9 +413,11 @@ def groups(centres: Array, side: float) -> tuple[list[bytes], list[Index], Array
 
 
 def block_bytes(m: int, cells: int) -> int:
-    """Most memory a kept block of ``cells`` cells may reach (its set grows to ``1.5 m``)."""
-    cap = 3 * m // 2 + max(16, 3 * m // 4)
-    return 8 * (cap * cap + 2 * cap * cells)
+    """Most memory a kept block of ``cells`` cells reaches: built on its ``m`` nearest with
+    room for ``m / 2`` more (it is refreshed before it needs more), its covariance, factor
+    (leading part and appended rows) and rows of :class:`Block`."""
+    cap = m + max(16, m // 2)
+    return 8 * (cap * cap + (cap - m) * cap + m * m + 2 * cap * (cells + 2))
 
 
 __all__ = ["Block", "MapCache", "Store", "block_bytes", "entries", "groups", "keys", "nearest"]

@@ -73,7 +73,7 @@ NEIGHBOURS = 256
 VECCHIA = 32
 TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.tables)
 _VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
-_BLOCK_POINTS = 4096  # most targets per solve (memory: targets x m doubles)
+_BLOCK_POINTS = 1024  # most targets per solve (memory: targets x m doubles, cache-sized)
 _CACHE_BYTES = 1 << 30  # most memory for the factors a map cache keeps (estimated up front)
 """Bytes: a lineage's grid blocks keep their factors when the estimate fits."""
 LOCAL_FLOOR = 0.1
@@ -113,8 +113,9 @@ class _Set:
 class LocalPosterior(Posterior):
     """Nearest-neighbour posterior; see the module docstring.
 
-    Build the prior with :meth:`LocalPosterior.prior`. ``condition`` stores the readings
-    and updates the Vecchia summary; the maps are computed when asked for.
+    Build the prior with :meth:`LocalPosterior.prior`. ``condition`` stores the readings;
+    the maps and the Vecchia :attr:`summary` are computed when asked for (``pending``: the
+    summary of the first readings it extends, kept from an ancestor; ``count`` readings).
     """
 
     model: CovarianceModel
@@ -122,8 +123,9 @@ class LocalPosterior(Posterior):
     neighbours: int = NEIGHBOURS
     mean: float = 0.0
     mean_std: float = 0.0
-    summary: Summary = field(default_factory=Summary)
+    pending: tuple[int, Summary] = (0, Summary())
     parts: tuple[tuple[Readings, Index], ...] = ()
+    count: int = 0
     cache: MapCache = field(default_factory=lambda: MapCache(), compare=False, repr=False)
     store: Store = field(default_factory=lambda: Store(), compare=False, repr=False)
 
@@ -174,10 +176,40 @@ class LocalPosterior(Posterior):
         store = self.store.extended(self.parts, readings, shapes)
         if len(self.tables.shapes) > known:  # a shape counted over batches got its table
             store.reclassify(self.tables)
-        post = replace(self, parts=store.parts, store=store)
-        if len(self) <= self.neighbours:  # exact summary so far (or none): start afresh
-            return post._with_summary(0, Summary())
-        return post._with_summary(len(self), self.summary)
+        if self.count <= self.neighbours:  # exact summary so far (or none): start afresh
+            pending = (0, Summary())
+        elif "summary" in self.__dict__:  # computed here: extend it
+            pending = (self.count, self.summary)
+        else:
+            pending = self.pending
+        count = self.count + len(readings)
+        return replace(self, parts=store.parts, store=store, count=count, pending=pending)
+
+    def __len__(self) -> int:
+        return self.count
+
+    @cached_property
+    def summary(self) -> Summary:  # type: ignore[override]
+        """The sufficient scalars (exact up to :data:`NEIGHBOURS` readings, else Vecchia's),
+        computed when first needed: a map with a known mean does not need them."""
+        return self._with_summary(*self.pending)
+
+    @property
+    def has_values(self) -> bool:
+        """Whether every reading has a value (as ``summary.has_values``, without it)."""
+        return self.count == 0 or self.store.values is not None or self._all[2] is not None
+
+    def _require_values(self) -> None:
+        if not self.has_values:
+            raise ValueError("some readings have no values: only covariances are defined")
+
+    def level(self) -> tuple[float, float]:
+        if self.mean_std == 0:  # known: no summary needed
+            return self.mean, 0.0
+        return super().level()
+
+    def level_std(self) -> float:
+        return 0.0 if self.mean_std == 0 else super().level_std()
 
     @cached_property
     def _all(self) -> tuple[_Set, Array, Array | None]:
@@ -196,21 +228,21 @@ class LocalPosterior(Posterior):
         u = st.values[:n] - self.mean if st.values is not None and n else None
         return _Set(st.centres[:n], st.shapes[:n], footprints), r, u
 
-    def _with_summary(self, start: int, summary: Summary) -> LocalPosterior:
-        """The Vecchia summary extended by readings ``start:``, in batches."""
+    def _with_summary(self, start: int, summary: Summary) -> Summary:
+        """``summary`` (of readings ``:start``) extended by readings ``start:``, in batches
+        (the exact summary up to :data:`NEIGHBOURS` readings)."""
         obs, r, u = self._all
         n = len(obs)
         if n <= self.neighbours:
             idx = np.arange(n)
             c = self._cov(obs, idx[:, None], obs, idx[None, :])
             c[np.diag_indices_from(c)] += r
-            summary = summary.extend(c, u, np.ones(n), r, LOCAL_FIX)
-            return replace(self, summary=summary)
+            return summary.extend(c, u, np.ones(n), r, LOCAL_FIX)
         for s in range(start, n, _VECCHIA_CHUNK):
             idx = np.arange(s, min(n, s + _VECCHIA_CHUNK))
             nb = _earlier(obs.centres, idx, n, self.store.earlier_tree(s))
             summary = _vecchia(self, obs, r, u, idx, nb, summary)
-        return replace(self, summary=summary)
+        return summary
 
     # -- covariances --------------------------------------------------------------------------
     def _cov(self, a: _Set, ia: Index, b: _Set, ib: Index) -> Array:
@@ -267,14 +299,19 @@ class LocalPosterior(Posterior):
             zero = np.zeros(len(t))
             return zero, zero, prior_var
         obs, r, u = self._all
-        if not self.summary.has_values:
+        if not self.has_values:
             u = None
         m = min(self.neighbours, n)
-        if m == n:
-            out = self._solve(obs, r, u, np.arange(n), t, prior_var)
+        cache = self.cache if grid is not None else None
+        if m == n:  # every reading conditions every target
+            cap = self.neighbours + 32
+            if cache is None or 16 * cap * (len(t) + 2 + cap) > _CACHE_BYTES:
+                out = self._solve(obs, r, u, np.arange(n), t, prior_var)
+            else:
+                shapes = len(self.tables.shapes)  # a new table: covariances computed afresh
+                out = self._whole(cache, (grid, u is None, self.mean, shapes), t, prior_var, cap)
             return out[0], out[1], out[2]
         side = self._side(t, grid)
-        cache = self.cache if grid is not None else None
         if cache is not None:
             if cache.start(self.parts, (grid, side, u is None, self.mean, m)):
                 assert cache.out is not None
@@ -327,13 +364,76 @@ class LocalPosterior(Posterior):
         kk = keys(lo[:, None, :], hi[:, None, :], obs.centres[new][None, :, :])
         kept = [cache.blocks[name] for name in names]
         kth = np.array([blk.top[0][-1] for blk in kept if isinstance(blk, Block)])
+        obs, r, u = self._uses_values()
+        touched, grows = [], []
         for b in np.flatnonzero(np.any(kk < kth[:, None], axis=1)):
-            members, blk = members_of[b], kept[b]
+            blk = kept[b]
             assert isinstance(blk, Block)
-            blk = self._advance(blk, new, kk[b], m, t.take(members), prior_var[members])
-            cache.blocks[names[b]] = blk
-            out[:, members] = blk.terms
+            enter, blk.top = entries(blk.top, kk[b], new, m)
+            add = new[enter]
+            if add.size == 0:
+                continue
+            refresh = blk.size + add.size >= blk.base + m // 2
+            if refresh:  # the m nearest alone (those held keep their covariances)
+                add = self._refresh(blk, r, u, prior_var[members_of[b]])
+            touched.append((b, blk, refresh))
+            if add.size:
+                grows.append((b, blk, add))
+        self._grow_all(grows, members_of, t, r, u)
+        for b, blk, refresh in touched:
+            if refresh:
+                blk.base = blk.size
+            out[:, members_of[b]] = self._checked(blk).terms
         return out
+
+    def _refresh(self, blk: Block, r: Array, u: Array | None, prior_var: Array) -> Index:
+        """Condition ``blk`` on its held readings among its ``m`` nearest (``blk.top``); the
+        rows of its factor before the first reading dropped are kept, the other held
+        readings follow nearest first. Returns the others of the ``m`` nearest, to append."""
+        top = blk.top[1]
+        sorter = np.argsort(blk.idx)
+        at = np.minimum(np.searchsorted(blk.idx, top, sorter=sorter), blk.size - 1)
+        held = blk.idx[sorter[at]] == top
+        pos = sorter[at[held]]  # positions of the held ones, nearest first
+        gone = np.ones(blk.size, dtype=bool)
+        gone[pos] = False
+        j = int(np.argmax(gone)) if gone.any() else blk.size  # rows before j all stay
+        keep = np.concatenate([np.arange(j), pos[pos >= j]])
+        ids = blk.idx[keep]
+        blk.refresh(keep, r[ids], None if u is None else u[ids], prior_var, _WHAT)
+        return np.asarray(top[~held], dtype=np.int64)
+
+    def _grow_all(
+        self,
+        grows: list[tuple[int, Block, Index]],
+        members_of: list[Index],
+        t: _Set,
+        r: Array,
+        u: Array | None,
+    ) -> None:
+        """Append readings ``add`` to each block ``blk`` of ``grows`` (``(b, blk, add)``),
+        their covariances computed once for all: every held or added reading with every
+        added one, and the added ones with their blocks' cells."""
+        if not grows:
+            return
+        obs = self._all[0]
+        adds = np.unique(np.concatenate([add for _, _, add in grows]))
+        held = np.unique(np.concatenate([blk.idx for _, blk, _ in grows] + [adds]))
+        g = self._cov(obs, held[:, None], obs, adds[None, :])
+        cells = np.concatenate([members_of[b] for b, _, _ in grows])
+        kx_all = self._cov(obs, adds[:, None], t, cells[None, :])
+        done = 0
+        for b, blk, add in grows:
+            at = np.searchsorted(adds, add)
+            mine = np.arange(done, done + len(members_of[b]))
+            done += len(members_of[b])
+            s = blk.size
+            rows = np.searchsorted(held, np.concatenate([blk.idx, add]))
+            bd = g[np.ix_(rows, at)]
+            d = bd[s:]
+            d.ravel()[:: add.size + 1] += r[add]  # d: contiguous rows of bd
+            kx = kx_all[np.ix_(at, mine)]
+            blk.grow(add, bd[:s], d, kx, r[add], None if u is None else u[add], _WHAT)
 
     def _side(self, t: _Set, grid: tuple[object, ...] | None) -> float:
         """Block side (m): ``b x b`` cells, ``b`` the largest power of two up to
@@ -353,54 +453,47 @@ class LocalPosterior(Posterior):
         fit = self.model.range / math.sqrt(2.0) / cell
         return cell * (min(b, 2.0 ** math.floor(math.log2(fit))) if fit >= 1 else 1.0)
 
-    def _build(self, nb: Index, top: tuple[Array, Index], t: _Set, prior_var: Array) -> Block:
+    def _build(
+        self,
+        nb: Index,
+        top: tuple[Array, Index],
+        t: _Set,
+        prior_var: Array,
+        cap: int | None = None,
+    ) -> Block:
         """A kept block conditioned on readings ``nb``, checked (see :meth:`_solve`)."""
         obs, r, u = self._uses_values()
         c = self._cov(obs, nb[:, None], obs, nb[None, :])
         c[np.diag_indices_from(c)] += r[nb]
         kx = self._cov(obs, nb[:, None], t, np.arange(len(t))[None, :])
-        blk = Block.build(nb, c, kx, r[nb], None if u is None else u[nb], prior_var, top, _WHAT)
+        uu = None if u is None else u[nb]
+        blk = Block.build(nb, c, kx, r[nb], uu, prior_var, top, _WHAT, cap)
         return self._checked(blk)
 
-    def _advance(
-        self, blk: Block, new: Index, k_new: Array, m: int, t: _Set, prior_var: Array
-    ) -> Block:
-        """``blk`` given the readings ``new`` (keys ``k_new``) too: those that enter it are
-        appended to its factor, or it is refreshed to its ``m`` nearest (``gp.blocks``)."""
-        obs, r, u = self._uses_values()
-        enter, blk.top = entries(blk.top, k_new, new, m)
-        add = new[enter]
-        if add.size == 0:
-            return blk
-        cells = np.arange(len(t))[None, :]
-        if blk.size + add.size < blk.base + m // 2:
-            b = self._cov(obs, blk.idx[:, None], obs, add[None, :])
-            d = self._cov(obs, add[:, None], obs, add[None, :])
-            d[np.diag_indices_from(d)] += r[add]
-            kx = self._cov(obs, add[:, None], t, cells)
-            blk.grow(add, b, d, kx, r[add], None if u is None else u[add], _WHAT)
-            return self._checked(blk)
-        top = blk.top[1]  # refresh: the m nearest, of which those kept have covariances
-        sorter = np.argsort(blk.idx)
-        at = np.searchsorted(blk.idx, top, sorter=sorter)
-        old = at < blk.size
-        old[old] = blk.idx[sorter[at[old]]] == top[old]
-        pos = sorter[at[old]]
-        fresh = top[~old]
-        c = np.empty((len(top), len(top)))
-        c[np.ix_(old, old)] = blk.covariance(pos)
-        row = self._cov(obs, fresh[:, None], obs, top[None, :])
-        row[np.arange(len(fresh)), np.flatnonzero(~old)] += r[fresh]
-        c[~old, :], c[:, ~old] = row, row.T
-        kx = np.empty((len(top), len(t)))
-        kx[old], kx[~old] = blk.k[pos], self._cov(obs, fresh[:, None], t, cells)
-        uu = None if u is None else u[top]
-        blk = Block.build(top, c, kx, r[top], uu, prior_var, blk.top, _WHAT)
-        return self._checked(blk)
+    def _whole(
+        self, cache: MapCache, layout: tuple[object, ...], t: _Set, prior_var: Array, cap: int
+    ) -> Array:
+        """The terms at every target given every reading (at most ``neighbours`` of them):
+        one :class:`Block` of all targets, kept along the lineage and grown by the readings
+        since the last map (room for ``cap`` readings)."""
+        n = len(self)
+        if cache.start(self.parts, layout):
+            assert cache.out is not None
+            return cache.out
+        blk = cache.blocks.get(b"")
+        if isinstance(blk, Block) and 0 < cache.n == blk.size < n:
+            _, r, u = self._uses_values()
+            self._grow_all([(0, blk, np.arange(cache.n, n))], [np.arange(len(t))], t, r, u)
+            self._checked(blk)
+        else:
+            none = (np.zeros(0), np.zeros(0, dtype=np.int64))
+            blk = cache.blocks[b""] = self._build(np.arange(n), none, t, prior_var, cap)
+        cache.n, cache.out = n, blk.terms.copy()
+        return cache.out
 
     def _uses_values(self) -> tuple[_Set, Array, Array | None]:
         obs, r, u = self._all
-        return obs, r, u if self.summary.has_values else None
+        return obs, r, u if self.has_values else None
 
     def _checked(self, blk: Block) -> Block:
         """``blk`` once its terms pass the bounds in its own ``C^-1`` inner product."""

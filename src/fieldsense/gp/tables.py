@@ -10,7 +10,8 @@ the centres' offset only,
 and the covariance with the field at a point (Eq. 6) is ``g_s0`` with the point shape
 ``0`` (one node, weight 1). :class:`Tables` evaluates ``g_st`` once, as a function of the
 distance ``d = |c_i - c_j|`` averaged over directions, on a fine grid of distances, and
-then reads any pair by linear interpolation: ``O(1)`` per pair instead of ``O(q^2)``.
+then reads any pair by linear interpolation: ``O(1)`` per pair instead of ``O(q^2)`` (a
+:class:`Lookup`: the segment found from a uniform index of the distances, not by a search).
 
 Both approximations (interpolation and the direction average, which ignores the small
 anisotropy of a footprint that is not a disc) are *measured*: each table is checked against
@@ -41,7 +42,7 @@ _SEEN = 4096  # most unregistered shapes counted (rare shapes: tilted readings)
 _QUANTUM = 1e-7  # m: node offsets equal to this are the same shape
 _DIRECTIONS = 4
 _CHECKS = 400
-_CHUNK = 2_000_000
+_CHUNK = 1 << 18  # elements per temporary of the exact sums (cache-sized)
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ class Tables:
     tol: float = 1e-6
     shapes: list[Shape] = field(default_factory=list)
     keys: dict[bytes, int] = field(default_factory=dict)
-    tables: dict[tuple[int, int], tuple[Array, Array]] = field(default_factory=dict)
+    tables: dict[tuple[int, int], Lookup] = field(default_factory=dict)
     exact: set[tuple[int, int]] = field(default_factory=set)
     error: float = 0.0
     seen: dict[bytes, int] = field(default_factory=dict)
@@ -93,7 +94,10 @@ class Tables:
         w = fp.weights
         off = np.where((w > 0)[..., None], fp.points - centres[:, None, :], 0.0)
         key = _key(off.reshape(n, -1), w)
-        uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        if np.array_equal(key, np.broadcast_to(key[0], key.shape)):  # one shape (common)
+            uniq, inverse, counts = key[:1], np.zeros(n, dtype=np.intp), np.array([n])
+        else:
+            uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
         inverse = inverse.reshape(-1)
         sid_of = np.full(len(uniq), IRREGULAR, dtype=np.int64)
         first = np.full(len(uniq), n, dtype=np.int64)
@@ -167,8 +171,7 @@ class Tables:
             return self.model.smooth_covariance(d)
         if (s, t) in self.exact or not self._ensure(s, t):
             return None
-        grid, values = self.tables[(s, t)]
-        return np.interp(d, grid, values)
+        return self.tables[(s, t)](d)
 
     def _ensure(self, s: int, t: int) -> bool:
         """Build the table of ``(s, t)`` if needed; false if it misses the tolerance."""
@@ -186,12 +189,13 @@ class Tables:
         far = rng.uniform(0.0, self.d_max, _CHECKS // 2)
         d = np.concatenate([near, far])
         exact = self._sum(a, b, d, rng.uniform(0.0, 2 * math.pi, (d.size, 1)))
-        err = float(np.max(np.abs(np.interp(d, grid, values) - exact))) / self.model.sill
+        table = Lookup.build(grid, values)
+        err = float(np.max(np.abs(table(d) - exact))) / self.model.sill
         if err > self.tol:
             self.exact.add((s, t))
             return False
         self.error = max(self.error, err)
-        self.tables[(s, t)] = (grid, values)
+        self.tables[(s, t)] = table
         return True
 
     def _sum(self, a: Shape, b: Shape, d: Array, angles: Array) -> Array:
@@ -206,6 +210,54 @@ class Tables:
             y = dk * np.sin(angles[k : k + rows])[:, :, None] + diff[:, 1]
             r = np.sqrt(x * x + y * y)
             out[k : k + rows] = np.mean(self.model.smooth_covariance(r) @ w, axis=1)
+        return out
+
+
+@dataclass(frozen=True)
+class Lookup:
+    """Linear interpolation in a table ``values`` at increasing nodes ``grid`` (m), as
+    ``np.interp`` (clamped at the ends) but without its binary search: distance ``d`` falls in
+    bucket ``floor((d - grid[0]) / h)`` of a uniform index whose step ``h`` is below the
+    nodes' smallest spacing, so the bucket's first segment or the next holds ``d``. Equal to
+    ``np.interp`` to rounding (a node's two segments agree there). The arrays carry one entry
+    past the last node (slope 0), which a distance at the last node reads."""
+
+    grid: Array
+    values: Array
+    slope: Array
+    step: float
+    first: NDArray[np.intp]
+    after: Array
+
+    @classmethod
+    def build(cls, grid: Array, values: Array) -> Lookup:
+        """The lookup of the nodes ``grid`` (at least two, increasing) and ``values``."""
+        grid, values = np.asarray(grid, dtype=float), np.asarray(values, dtype=float)
+        gaps = np.diff(grid)
+        step = float(np.min(gaps)) * (1.0 - 1e-9)
+        buckets = np.arange(math.floor((grid[-1] - grid[0]) / step) + 3) * step + grid[0]
+        first = np.clip(np.searchsorted(grid, buckets, side="right") - 1, 0, len(grid) - 2)
+        slope = np.append(np.diff(values) / gaps, 0.0)
+        after = np.append(grid[1:], [np.inf, np.inf])  # after[i] = grid[i + 1]
+        return cls(
+            np.append(grid, np.inf), np.append(values, values[-1]), slope, step, first, after
+        )
+
+    def __call__(self, d: Array) -> Array:
+        """The interpolated values at distances ``d`` (any shape; below ``grid[0]`` read as
+        ``grid[0]``, beyond the last node as the last node)."""
+        g = self.grid
+        if g[0] == 0.0 and not np.any(d < 0.0):  # distances: no lower clamp, no shift
+            x = np.minimum(d, g[-2])
+            b = x * (1.0 / self.step)
+        else:
+            x = np.clip(d, g[0], g[-2])
+            b = (x - g[0]) * (1.0 / self.step)
+        i = self.first[b.astype(np.intp)]
+        i += x >= self.after[i]
+        out: Array = x - g[i]
+        out *= self.slope[i]
+        out += self.values[i]
         return out
 
 
