@@ -241,7 +241,7 @@ def _flight(
         return simulate(field, area, readings, rng)
 
     def score(t: float, post: Posterior) -> None:
-        mean = np.full(area.shape, post.mean) if post.summary.n == 0 else post.predict_mean(area)
+        mean = np.full(area.shape, post.mean) if len(post) == 0 else post.predict_mean(area)
         errors.append(float(np.sqrt(np.mean((mean - field) ** 2))))
 
     learner = None
