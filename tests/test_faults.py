@@ -7,7 +7,6 @@ that is not a regular file is refused (exit 2) and left as it was.
 
 from __future__ import annotations
 
-import errno
 import os
 import signal
 import stat
@@ -16,7 +15,6 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -26,6 +24,9 @@ from fieldsense.cli.main import main
 from fieldsense.errors import InputError, OutputError
 from fieldsense.io.readings import ReadingsTable, write_readings
 from fieldsense.io.tables import atomic_write_text
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figure_faults import half_then_enospc, with_rmse_on_a_full_disk
 
 # A small study: 2 x 2 m, 4 s of flight at 2 Hz, no static node, 2 runs per cell.
 STUDY = """
@@ -149,22 +150,12 @@ def test_full_disk_at_a_figure_leaves_no_truncated_png(
 
     from fieldsense.io.tables import save_figure
 
-    monkeypatch.setattr(Figure, "savefig", _half_then_enospc(Figure.savefig))
+    monkeypatch.setattr(Figure, "savefig", half_then_enospc(Figure.savefig))
     fig = Figure()
     fig.add_subplot().plot([0, 1], [1, 0])
     with pytest.raises(OutputError, match=r"f\.png: cannot be written \(No space left on device"):
         save_figure(fig, tmp_path / "f.png", dpi=50)
     assert list(tmp_path.iterdir()) == []
-
-
-def _half_then_enospc(real: Any) -> Any:
-    def half(self: Any, fname: object, **kw: object) -> None:
-        real(self, fname, **kw)
-        data = Path(str(fname)).read_bytes()
-        Path(str(fname)).write_bytes(data[: len(data) // 2])
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    return half
 
 
 def test_hdf_error_is_an_output_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -286,10 +277,11 @@ def test_damaged_parts_are_recomputed_and_a_failed_figure_keeps_the_old_one(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One part with a flipped byte and one cut short: the next run says so, computes them
-    again, and its results equal the undamaged study's bit for bit. That run's first figure
-    then fails half-written (ENOSPC injected): exit 1, one line, the old figure untouched
-    (one study serves both faults, to keep the test short)."""
-    from matplotlib.figure import Figure
+    again, and its results equal the undamaged study's bit for bit. That run's Fig. 8
+    then fails half-written (ENOSPC injected in the worker process that draws it): exit 1,
+    one line, the old figure untouched, no temporary file left (one study serves both
+    faults, to keep the test short)."""
+    from fieldsense.study import report
 
     cfg = tmp_path / "study.toml"
     cfg.write_text(STUDY)
@@ -305,7 +297,7 @@ def test_damaged_parts_are_recomputed_and_a_failed_figure_keeps_the_old_one(
     data[len(data) // 2] ^= 0x01
     parts[1].write_bytes(bytes(data))
     parts[2].write_bytes(parts[2].read_bytes()[:100])
-    monkeypatch.setattr(Figure, "savefig", _half_then_enospc(Figure.savefig))
+    monkeypatch.setattr(report, "figure_jobs", with_rmse_on_a_full_disk(report.figure_jobs))
     status, err = _cli(capsys, *args)
     lines = err.strip().splitlines()
     assert lines[0].startswith("2 damaged parts in")

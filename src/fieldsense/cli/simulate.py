@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
+from concurrent.futures import wait
+from contextlib import nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,6 +16,8 @@ from fieldsense.errors import InputError
 
 if TYPE_CHECKING:
     from fieldsense.config import Config
+    from fieldsense.study.pool import Workers
+    from fieldsense.study.report import Results
 
 HELP = "run a Monte-Carlo study: static counts x planners x runs, RMSE over time (Fig. 8)"
 
@@ -68,14 +73,8 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study and write its outputs."""
-    from fieldsense.study.report import (
-        claims,
-        collect,
-        summary_rows,
-        write_csv,
-        write_figures,
-        write_results,
-    )
+    from fieldsense.study.pool import local_pool
+    from fieldsense.study.report import claims, collect, summary_rows, write_csv, write_results
     from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
 
     cfg = load_config(args)
@@ -113,26 +112,30 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep:
         return _sweep(args, cfg, out)
     tic = time.perf_counter()
-    try:
-        store = run_tasks(
-            cfg,
-            out,
-            runs,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            progress=None if args.quiet else print_progress(),
-            announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
-        )
-    except StudyInterruptedError as exc:
-        print(f"fieldsense simulate: {exc}", file=sys.stderr)
-        return 130 if str(exc).startswith("interrupted") else 1
-    res = collect(cfg, store, runs)
-    write_results(out / "results.nc", cfg, res)
-    write_csv(out / "summary.csv", summary_rows(res))
-    verdicts = claims(res)
-    if verdicts:
-        write_csv(out / "claims.csv", verdicts)
-    figures = write_figures(out, cfg, res)
+    # one pool of local workers for the study and then its figures (none with --scheduler)
+    with nullcontext(None) if args.scheduler else local_pool(args.workers) as pool:
+        try:
+            store = run_tasks(
+                cfg,
+                out,
+                runs,
+                workers=args.workers,
+                scheduler=args.scheduler,
+                progress=None if args.quiet else print_progress(),
+                announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
+                pool=pool,
+            )
+        except StudyInterruptedError as exc:
+            print(f"fieldsense simulate: {exc}", file=sys.stderr)
+            return 130 if str(exc).startswith("interrupted") else 1
+        res = collect(cfg, store, runs)
+        drawing = _draw_figures(out, cfg, res, pool)
+        write_results(out / "results.nc", cfg, res)
+        write_csv(out / "summary.csv", summary_rows(res))
+        verdicts = claims(res)
+        if verdicts:
+            write_csv(out / "claims.csv", verdicts)
+        figures = drawing()
     from fieldsense.study.dominance import summary_lines, write_dominance
 
     dominance = write_dominance(out, res)
@@ -149,6 +152,36 @@ def run(args: argparse.Namespace) -> int:
         for line in summary_lines(dominance):
             print(line)
     return 0
+
+
+def _draw_figures(
+    out: Path, cfg: Config, res: Results, pool: Workers | None
+) -> Callable[[], list[Path]]:
+    """Start drawing the study's figures, each in a worker of ``pool`` (side by side, while
+    this process writes the results), or here without one; a function that waits for them
+    all and returns their paths, raising the first failure (in the figures' order) once
+    every figure has ended, so that none is left half-written."""
+    from fieldsense.study.report import figure_jobs
+
+    jobs = figure_jobs(out, cfg, res)
+    paths = [args[0] for _, args in jobs]
+    if pool is None:
+
+        def here() -> list[Path]:
+            for draw, args in jobs:
+                draw(*args)
+            return paths
+
+        return here
+    futures = [pool.submit(draw, *args) for draw, args in jobs]
+
+    def done() -> list[Path]:
+        wait(futures)
+        for fut in futures:
+            fut.result()
+        return paths
+
+    return done
 
 
 def _testbed(args: argparse.Namespace, cfg: Config) -> int:

@@ -5,10 +5,12 @@ sampling map and the Kalman gains) costs seconds, a task of 25 runs a fraction o
 study therefore prepares each cell it still needs once, as a task on its workers (cells in
 parallel, the costliest planners first), before any of that cell's runs; the static
 placements the cells start from are computed once beforehand, in the study's own process.
-Each preparation is written to ``DIR/parts/cells/`` and handed to the runs of its cell:
-local workers read the file, a Dask cluster passes the bytes from the worker that prepared
-them to the others. A resumed study reads the stored preparations and prepares nothing
-again.
+Each preparation is written to ``DIR/parts/cells/`` and handed to the runs of its cell: a
+local worker writes the file itself (:func:`store_job`; only its name goes back to the
+study's process) and keeps the cell for the runs that come to it, the other workers read
+the file; a Dask cluster passes the bytes from the worker that prepared them to the others
+and back to the study's process, which writes them. A resumed study reads the stored
+preparations and prepares nothing again.
 
 A preparation is the pickled :class:`~fieldsense.study.cells.Cell` (protocol 5; numpy arrays
 round-trip bitwise), named ``<cell>.<key>.<digest>.pkl``: ``<key>`` the first 16 hex digits
@@ -103,6 +105,14 @@ def prepare_job(text: str, key: CellKey, placement: Placement, ref: str) -> tupl
     data = pickle.dumps(cell, protocol=5)
     _remember(ref, cell)
     return data, built() - before
+
+
+def store_job(text: str, key: CellKey, placement: Placement, cells: CellStore) -> tuple[Path, int]:
+    """:func:`prepare_job` in a local worker, which writes the preparation to ``cells``
+    itself (:meth:`CellStore.save`: atomically, checksummed): its path and how many cells
+    this call prepared (1). The study's process never handles the bytes."""
+    data, prepared = prepare_job(text, key, placement, cells.ref(key))
+    return cells.save(key, data), prepared
 
 
 def placements(text: str, keys: list[CellKey]) -> dict[CellKey, Placement]:

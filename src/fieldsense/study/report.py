@@ -365,29 +365,36 @@ def _claim(
     }
 
 
-def write_figures(out: Path, cfg: Config, res: Results) -> list[Path]:
-    """Fig. 8 (RMSE over time), trajectories over the static network's std, final maps."""
+FigureJob = tuple[Callable[..., None], tuple[Any, ...]]
+"""A figure to draw: a function of :mod:`fieldsense.study.plots` and its arguments, the
+figure's path first."""
+
+
+def figure_jobs(out: Path, cfg: Config, res: Results) -> list[FigureJob]:
+    """The study's figures, each a job of its own (drawn here by :func:`write_figures`, or
+    each in a worker process, since matplotlib's state is process-local), the costliest
+    first: the final maps of run 0, Fig. 8 (RMSE over time) and the trajectories over the
+    static network's std, one per static count."""
     from fieldsense.gp.prior import area_from_config
     from fieldsense.study.plots import final_maps_figure, rmse_figure, trajectories_figure
 
     area = area_from_config(cfg)
-    paths = [out / "rmse.png"]
-    rmse_figure(paths[0], res.statics, res.planners, res.steps, res.rmse)
-    for c in res.statics:
-        path = out / f"trajectories_static{c}.png"
-        trajectories_figure(
-            path,
-            area,
-            res.static_std[c],
-            res.nodes[c],
-            {p: res.paths[(c, p)] for p in res.planners},
-            c,
-        )
-        paths.append(path)
     truth = run_fields(config_text(cfg), np.arange(1))[0]
-    path = out / "final_run0.png"
-    final_maps_figure(
-        path, area, truth, res.finals, res.rmse[:, :, 0, -1], res.statics, res.planners
-    )
-    paths.append(path)
-    return paths
+    final = (out / "final_run0.png", area, truth, res.finals, res.rmse[:, :, 0, -1])
+    jobs: list[FigureJob] = [
+        (final_maps_figure, (*final, res.statics, res.planners)),
+        (rmse_figure, (out / "rmse.png", res.statics, res.planners, res.steps, res.rmse)),
+    ]
+    for c in res.statics:
+        paths = {p: res.paths[(c, p)] for p in res.planners}
+        where = out / f"trajectories_static{c}.png"
+        jobs.append((trajectories_figure, (where, area, res.static_std[c], res.nodes[c], paths, c)))
+    return jobs
+
+
+def write_figures(out: Path, cfg: Config, res: Results) -> list[Path]:
+    """Draw :func:`figure_jobs` here, one after the other; their paths."""
+    jobs = figure_jobs(out, cfg, res)
+    for draw, args in jobs:
+        draw(*args)
+    return [args[0] for _, args in jobs]

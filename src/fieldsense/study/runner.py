@@ -7,7 +7,9 @@ keeps them, and running the same command again computes only the missing tasks. 
 parts are keyed by the configuration: a folder holding another study is refused. Each
 part carries a checksum in its name; a damaged part is set aside and computed again.
 The cells the tasks need are prepared first, once per study, on the same workers, and
-shared with every task of their runs (:mod:`fieldsense.study.prepared`).
+shared with every task of their runs (:mod:`fieldsense.study.prepared`). Local workers are
+a :func:`~fieldsense.study.pool.local_pool`, which the caller may pass in and keep for the
+figures.
 """
 
 from __future__ import annotations
@@ -15,15 +17,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import signal
 import sys
 import time
 import zipfile
-from collections.abc import Callable, Generator, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import closing, contextmanager, suppress
+from collections.abc import Callable, Generator
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from contextlib import closing, nullcontext, suppress
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from fieldsense.study.cells import (
     simulate_chunk,
     static_std_at_readings,
 )
+from fieldsense.study.pool import Workers, local_pool
 from fieldsense.study.prepared import (
     CellKey,
     CellStore,
@@ -55,13 +56,13 @@ from fieldsense.study.prepared import (
     load,
     placements,
     prepare_job,
+    store_job,
 )
 from fieldsense.study.solver import describe_study
 
 CHUNK = 25
 DIGEST = 16
 """Hex digits of a part's SHA-256 kept in its file name."""
-_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass(frozen=True)
@@ -238,11 +239,16 @@ def run_tasks(
     scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
     announce: Callable[[str], None] | None = None,
+    pool: Workers | None = None,
 ) -> Store:
     """Compute every missing task, saving each as it finishes; see the module docstring.
     The cells the missing tasks need are prepared first, each once, on the same workers
     (:mod:`fieldsense.study.prepared`); the store returned counts them (``prepared``: by
-    this call, in whichever process; ``reused``: read back from the folder)."""
+    this call, in whichever process; ``reused``: read back from the folder). ``pool``: the
+    local processes to use (:func:`~fieldsense.study.pool.local_pool`, of ``workers``
+    processes), kept for the caller's next jobs; default: a pool of its own."""
+    if pool is not None and scheduler:
+        raise ValueError("run_tasks: give a local pool or a Dask scheduler, not both")
     text = config_text(cfg)
     client = _connect(scheduler) if scheduler else None
     store = Store(out, text)
@@ -269,7 +275,7 @@ def run_tasks(
     results = (
         _dask(client, text, todo, shared)
         if client is not None
-        else _local(workers, text, todo, shared)
+        else _local(pool, workers, text, todo, shared)
     )
     why = ""
     try:
@@ -277,7 +283,10 @@ def run_tasks(
             for item, result, prepared in results:
                 store.prepared += prepared
                 if isinstance(item, CellKey):
-                    cells.save(item, result)
+                    if isinstance(result, Path):  # written by the local worker
+                        cells.written[item] = result
+                    else:
+                        cells.save(item, result)
                     continue
                 store.save(item, result)
                 done_runs += item.stop - item.start
@@ -309,89 +318,62 @@ def _report_damaged(n: int, folder: Path, what: str, again: str) -> None:
 
 
 Event = tuple["Task | CellKey", Any, int]
-"""A finished job: a task and its result, or a cell and its preparation's bytes; and how
-many cells the job prepared."""
+"""A finished job: a task and its result, or a cell and its preparation (the file a local
+worker wrote, or the bytes a Dask worker sent); and how many cells the job prepared."""
 
 
 def _local(
-    workers: int | None, text: str, todo: list[Task], shared: Shared
+    pool: Workers | None,
+    workers: int | None,
+    text: str,
+    todo: list[Task],
+    shared: Shared,
 ) -> Generator[Event, None, None]:
-    """Local processes (spawned, one BLAS thread each), jobs as they finish: the missing
-    cells' preparations first, each cell's tasks once its preparation is written."""
+    """Local processes (``pool``, or a :func:`~fieldsense.study.pool.local_pool` of
+    ``workers`` of its own), jobs as they finish: the missing cells' preparations first
+    (each written by the worker that prepares it), each cell's tasks once its preparation
+    is written."""
     from concurrent.futures.process import BrokenProcessPool
 
     if not todo:
         return
-    n = max(1, workers or os.cpu_count() or 1)
-    saved = {k: os.environ.get(k) for k in _BLAS_ENV}
-    os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))
-    pool = ProcessPoolExecutor(
-        max_workers=n, mp_context=get_context("spawn"), initializer=_ignore_interrupts
-    )
+    with nullcontext(pool) if pool is not None else local_pool(workers) as local:
+        try:
+            yield from _jobs(local, text, todo, shared)
+        except BrokenProcessPool:
+            local.stop()
+            raise StudyInterruptedError("a worker process died") from None
+        except BaseException:
+            local.stop()  # Ctrl-C or a failure here: the unfinished jobs are not wanted
+            raise
+
+
+def _jobs(
+    pool: Workers, text: str, todo: list[Task], shared: Shared
+) -> Generator[Event, None, None]:
+    """:func:`_local`'s jobs on ``pool``, at most two per process at a time."""
     cells = shared.cells
     preps = list(shared.missing)
     sources = dict(shared.stored)
     ready, waiting = shared.split(todo)
-    try:
-        pending: dict[Future[tuple[Any, int]], Task | CellKey] = {}
-        while preps or ready or pending:
-            while (preps or ready) and len(pending) < 2 * n:
-                with _interrupts_held():  # a worker may start here: it must not see Ctrl-C
-                    if preps:
-                        key = preps.pop(0)
-                        args: tuple[Any, ...] = (key, shared.missing[key], cells.ref(key))
-                        pending[pool.submit(prepare_job, text, *args)] = key
-                    else:
-                        task = ready.pop(0)
-                        ref, path = cells.ref(key_of(task)), sources[key_of(task)]
-                        pending[pool.submit(run_job, text, task, ref, path)] = task
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                item = pending.pop(fut)
-                try:
-                    result, prepared = fut.result()
-                except BrokenProcessPool:
-                    raise StudyInterruptedError("a worker process died") from None
-                yield item, result, prepared  # a preparation is written before resuming
-                if isinstance(item, CellKey):
-                    sources[item] = cells.written[item]
-                    ready += waiting.pop(item, [])
-    except BaseException:
-        # Ctrl-C or a failure here: the workers' unfinished tasks are not wanted; stop them
-        # rather than wait (the pool has no public way, hence its process table)
-        for proc in list(getattr(pool, "_processes", {}).values()):
-            with suppress(OSError, ValueError):
-                proc.terminate()
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
+    pending: dict[Future[tuple[Any, int]], Task | CellKey] = {}
+    while preps or ready or pending:
+        while (preps or ready) and len(pending) < 2 * pool.size:
+            if preps:
+                key = preps.pop(0)
+                pending[pool.submit(store_job, text, key, shared.missing[key], cells)] = key
             else:
-                os.environ[k] = v
-
-
-@contextmanager
-def _interrupts_held() -> Iterator[None]:
-    """Hold SIGINT back from this thread (and from processes started meanwhile, which
-    inherit the mask); one that arrived meanwhile is delivered on leaving."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
-
-
-def _ignore_interrupts() -> None:
-    """Worker start-up: Ctrl-C is the parent's to handle (it stops the workers); a worker
-    started with SIGINT held back ignores it, then lets it through."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+                task = ready.pop(0)
+                ref, path = cells.ref(key_of(task)), sources[key_of(task)]
+                pending[pool.submit(run_job, text, task, ref, path)] = task
+        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in finished:
+            item = pending.pop(fut)
+            result, prepared = fut.result()
+            yield item, result, prepared
+            if isinstance(item, CellKey):
+                sources[item] = result
+                ready += waiting.pop(item, [])
 
 
 def _connect(address: str) -> Any:

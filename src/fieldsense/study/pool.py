@@ -1,0 +1,118 @@
+"""A study's local worker processes: spawned once, one BLAS thread each, Ctrl-C-safe.
+
+One pool serves a whole ``fieldsense simulate``: the cells' preparations, the tasks of
+runs, then the figures (each figure a job of its own, since matplotlib state is
+process-local), so the workers start once and the figures are drawn side by side while
+the study's process writes ``results.nc``. Ctrl-C is the study's process to handle: the
+workers ignore it, and are stopped (``SIGTERM``) when the study gives up; a worker stopped
+in a job unwinds it first (:class:`Stopped`), so a file it was writing atomically (a cell's
+preparation, a figure) is removed and an interrupted study leaves only complete files.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager, suppress
+from multiprocessing import get_context
+from types import FrameType
+from typing import Any, TypeVar
+
+_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+R = TypeVar("R")
+
+
+class Stopped(SystemExit):
+    """Raised in a worker by ``SIGTERM``: its job unwinds (a file being written atomically
+    is removed), then the process ends; between jobs it ends the process quietly."""
+
+
+def size(workers: int | None) -> int:
+    """How many processes ``--workers`` stands for (default: every core)."""
+    return max(1, workers or os.cpu_count() or 1)
+
+
+class Workers:
+    """Local worker processes: spawned as the first jobs arrive, one BLAS thread each."""
+
+    def __init__(self, workers: int | None) -> None:
+        self.size = size(workers)
+        self._pool = ProcessPoolExecutor(
+            max_workers=self.size, mp_context=get_context("spawn"), initializer=_worker_start
+        )
+
+    def submit(self, fn: Callable[..., R], /, *args: Any) -> Future[R]:
+        """Run ``fn(*args)`` in a worker (``fn`` and ``args`` picklable)."""
+        with interrupts_held():  # a worker may start here: it must not see Ctrl-C
+            return self._pool.submit(_job, fn, *args)
+
+    def stop(self) -> None:
+        """Stop the processes now (their unfinished jobs are not wanted; the pool has no
+        public way, hence its process table). Each unwinds its job first (:class:`Stopped`)."""
+        for proc in list(getattr(self._pool, "_processes", {}).values()):
+            with suppress(OSError, ValueError):
+                proc.terminate()
+
+    def shutdown(self) -> None:
+        """Wait for the jobs started, cancel the others, end the processes."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextmanager
+def local_pool(workers: int | None) -> Iterator[Workers]:
+    """``workers`` processes (default: every core), one BLAS thread each (the numbers then
+    do not depend on the machine). Leaving on an exception (Ctrl-C included) stops them at
+    once rather than waiting for their jobs; otherwise their jobs are waited for."""
+    saved = {k: os.environ.get(k) for k in _BLAS_ENV}
+    os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))  # read by each process as it spawns
+    pool = Workers(workers)
+    try:
+        yield pool
+    except BaseException:
+        pool.stop()
+        raise
+    finally:
+        pool.shutdown()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextmanager
+def interrupts_held() -> Iterator[None]:
+    """Hold SIGINT back from this thread (and from processes started meanwhile, which
+    inherit the mask); one that arrived meanwhile is delivered on leaving."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _job(fn: Callable[..., R], *args: Any) -> R:
+    """A job in a worker; stopped, the worker ends once the job has unwound."""
+    try:
+        return fn(*args)
+    except Stopped:
+        os._exit(128 + signal.SIGTERM)
+
+
+def _worker_start() -> None:
+    """Worker start-up: Ctrl-C is the parent's to handle (it stops the workers); a worker
+    started with SIGINT held back ignores it, then lets it through. ``SIGTERM`` raises
+    :class:`Stopped`."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _terminated)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _terminated(signum: int, frame: FrameType | None) -> None:
+    raise Stopped(128 + signum)
