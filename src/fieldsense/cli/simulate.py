@@ -73,10 +73,6 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study and write its outputs."""
-    from fieldsense.study.pool import local_pool
-    from fieldsense.study.report import claims, collect, summary_rows, write_csv, write_results
-    from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
-
     cfg = load_config(args)
     if args.runs is not None and args.runs < 1:
         raise InputError(f"--runs: must be an integer >= 1, got {args.runs}")
@@ -111,9 +107,30 @@ def run(args: argparse.Namespace) -> int:
         return _fleet(args, cfg, out)
     if args.sweep:
         return _sweep(args, cfg, out)
+    return _study(args, cfg, out, runs)
+
+
+_STUDY_MODULES = ("fieldsense.study.runner", "fieldsense.study.plots")
+"""What a study's local workers import as they start (the jobs' code and the figures')."""
+
+
+def _study(args: argparse.Namespace, cfg: Config, out: Path, runs: int) -> int:
+    """The study of Gaussian fields (Fig. 8): its runs, then its results and figures."""
+    from fieldsense.study.pool import local_pool
+
     tic = time.perf_counter()
-    # one pool of local workers for the study and then its figures (none with --scheduler)
-    with nullcontext(None) if args.scheduler else local_pool(args.workers) as pool:
+    # one pool of local workers for the study and then its figures (none with --scheduler),
+    # started first: the workers import while this process does
+    with nullcontext(None) if args.scheduler else local_pool(args.workers, _STUDY_MODULES) as pool:
+        from fieldsense.study.report import (
+            claims,
+            collect,
+            summary_rows,
+            write_csv,
+            write_results,
+        )
+        from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
+
         try:
             store = run_tasks(
                 cfg,

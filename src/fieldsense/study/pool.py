@@ -11,8 +11,11 @@ preparation, a figure) is removed and an interrupted study leaves only complete 
 
 from __future__ import annotations
 
+import atexit
+import importlib
 import os
 import signal
+import sys
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager, suppress
@@ -55,20 +58,26 @@ class Workers:
             with suppress(OSError, ValueError):
                 proc.terminate()
 
-    def shutdown(self) -> None:
-        """Wait for the jobs started, cancel the others, end the processes."""
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    def shutdown(self, cancel: bool = False) -> None:
+        """End the processes once their jobs are done (``cancel``: the jobs not started
+        are dropped)."""
+        self._pool.shutdown(wait=True, cancel_futures=cancel)
 
 
 @contextmanager
-def local_pool(workers: int | None) -> Iterator[Workers]:
+def local_pool(workers: int | None, warm: tuple[str, ...] = ()) -> Iterator[Workers]:
     """``workers`` processes (default: every core), one BLAS thread each (the numbers then
-    do not depend on the machine). Leaving on an exception (Ctrl-C included) stops them at
-    once rather than waiting for their jobs; otherwise their jobs are waited for."""
+    do not depend on the machine). ``warm``: modules every process imports at once (they
+    start now, importing while this process does the same, rather than at the first
+    job). Leaving on an exception (Ctrl-C included) stops them at once rather than waiting
+    for their jobs; otherwise their jobs are waited for."""
     saved = {k: os.environ.get(k) for k in _BLAS_ENV}
     os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))  # read by each process as it spawns
     pool = Workers(workers)
     try:
+        if warm:
+            for _ in range(pool.size):  # each submission starts a process while none is idle
+                pool.submit(_imported, warm)
         yield pool
     except BaseException:
         pool.stop()
@@ -96,6 +105,11 @@ def interrupts_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
+def _imported(modules: tuple[str, ...]) -> None:
+    for name in modules:
+        importlib.import_module(name)
+
+
 def _job(fn: Callable[..., R], *args: Any) -> R:
     """A job in a worker; stopped, the worker ends once the job has unwound."""
     try:
@@ -107,12 +121,30 @@ def _job(fn: Callable[..., R], *args: Any) -> R:
 def _worker_start() -> None:
     """Worker start-up: Ctrl-C is the parent's to handle (it stops the workers); a worker
     started with SIGINT held back ignores it, then lets it through. ``SIGTERM`` raises
-    :class:`Stopped`."""
+    :class:`Stopped`. A worker whose jobs are over ends without tearing its modules down
+    (:func:`_quick_exit`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _terminated)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    atexit.register(_quick_exit)
+
+
+_STATUS = [0]
+"""The exit status of this worker: 0, or ``128 + SIGTERM`` once stopped."""
 
 
 def _terminated(signum: int, frame: FrameType | None) -> None:
-    raise Stopped(128 + signum)
+    _STATUS[0] = 128 + signum
+    raise Stopped(_STATUS[0])
+
+
+def _quick_exit() -> None:
+    """A worker's exit handler, registered at its start, so run after those of the modules
+    its jobs imported: its jobs' results are sent and its files written and closed, so
+    only its streams need flushing; the interpreter's tear-down of numpy, scipy and
+    matplotlib (0.3-0.7 s a process, which the study would wait for) is skipped."""
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(Exception):
+            stream.flush()
+    os._exit(_STATUS[0])
