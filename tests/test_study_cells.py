@@ -41,13 +41,18 @@ def _clear_parts(out: Path) -> None:
 
 
 def test_each_cell_is_prepared_once_and_a_resumed_study_reuses_it(
-    cfg: Config, tmp_path: Path
+    cfg: Config, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Two local workers: every cell prepared once in all (the workers count what they
-    prepare, the runs' tasks included), stored once; a task computed alone in this
-    process, preparing its cell itself, gives the same numbers bitwise. Resumed with every
-    part gone and one preparation damaged, only that one is prepared again, and the
-    numbers are bitwise the same."""
+    """Two local workers on two cores (each writes the cells it prepares): every cell
+    prepared once in all (the workers count what they prepare, the runs' tasks included),
+    stored once; a task computed alone in this process, preparing its cell itself, gives
+    the same numbers bitwise. Resumed with every part gone and one preparation damaged,
+    only that one is prepared again, and the numbers are bitwise the same; resumed on one
+    worker (a core left free: this process writes the preparations), nothing is prepared
+    again and the numbers are the same."""
+    from fieldsense.study import runner
+
+    monkeypatch.setattr(runner, "cores", lambda: 2)
     out = tmp_path / "study"
     store = run_tasks(cfg, out, RUNS, workers=2)
     assert (store.prepared, store.reused) == (CELLS, 0)

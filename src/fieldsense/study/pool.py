@@ -32,9 +32,16 @@ class Stopped(SystemExit):
     is removed), then the process ends; between jobs it ends the process quietly."""
 
 
+def cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def size(workers: int | None) -> int:
     """How many processes ``--workers`` stands for (default: every core)."""
-    return max(1, workers or os.cpu_count() or 1)
+    return max(1, workers or cores())
 
 
 class Workers:

@@ -45,7 +45,7 @@ from fieldsense.study.cells import (
     simulate_chunk,
     static_std_at_readings,
 )
-from fieldsense.study.pool import Workers, local_pool
+from fieldsense.study.pool import Workers, cores, local_pool
 from fieldsense.study.prepared import (
     CellKey,
     CellStore,
@@ -351,8 +351,13 @@ def _local(
 def _jobs(
     pool: Workers, text: str, todo: list[Task], shared: Shared
 ) -> Generator[Event, None, None]:
-    """:func:`_local`'s jobs on ``pool``, at most two per process at a time."""
+    """:func:`_local`'s jobs on ``pool``, at most two per process at a time. Who writes a
+    cell's preparation: while the workers leave a core free, this process (it is idle
+    meanwhile, and the workers go on computing: the write, about 60 MB, costs a fraction
+    of a second); when they take every core, the worker that prepared it (saving the copy
+    of its bytes to this process)."""
     cells = shared.cells
+    here = pool.size < cores()
     preps = list(shared.missing)
     sources = dict(shared.stored)
     ready, waiting = shared.split(todo)
@@ -361,7 +366,12 @@ def _jobs(
         while (preps or ready) and len(pending) < 2 * pool.size:
             if preps:
                 key = preps.pop(0)
-                pending[pool.submit(store_job, text, key, shared.missing[key], cells)] = key
+                place = shared.missing[key]
+                pending[
+                    pool.submit(prepare_job, text, key, place, cells.ref(key))
+                    if here
+                    else pool.submit(store_job, text, key, place, cells)
+                ] = key
             else:
                 task = ready.pop(0)
                 ref, path = cells.ref(key_of(task)), sources[key_of(task)]
@@ -371,8 +381,8 @@ def _jobs(
             item = pending.pop(fut)
             result, prepared = fut.result()
             yield item, result, prepared
-            if isinstance(item, CellKey):
-                sources[item] = result
+            if isinstance(item, CellKey):  # written by the worker, or just now by the study
+                sources[item] = result if isinstance(result, Path) else cells.written[item]
                 ready += waiting.pop(item, [])
 
 
