@@ -6,12 +6,12 @@ Run: ``.venv/bin/python benchmarks/bench_workers.py [--repeats N] [--workers 1,2
 per process, pinned through the environment and printed), in a new folder; the rounds
 alternate the worker counts so that a change of the machine's load hits both. Prints each
 run's wall time, CPU time (the study's process and its workers), the load average and the
-cores the machine's other processes used meanwhile (from ``/proc/stat``: a run they
-disturbed shows it), then the medians and the speed-up ``median wall(1 worker) / median wall(N
-workers)``. ``--wait-idle S``: before each run, wait (up to S seconds) for 5 s in which the
-other processes use under 0.05 core. Target: with 2 workers at most 0.6 of the 1-worker
-wall time. The CPU time shows whether work is duplicated: with each cell prepared once it
-stays about the same whatever the workers.
+cores the machine's other processes used meanwhile (``/proc/stat``: a run they disturbed
+shows it), then the medians and the speed-up ``median wall(1 worker) / median wall(N
+workers)``. ``--wait-idle S``: before each run, wait (up to S seconds) for 5 s in which
+the other processes use under 0.05 core. Target: with 2 workers at most 0.6 of the
+1-worker wall time. The CPU time shows whether work is duplicated: with each cell
+prepared once it stays about the same whatever the workers.
 """
 
 from __future__ import annotations

@@ -330,9 +330,8 @@ def _local(
     shared: Shared,
 ) -> Generator[Event, None, None]:
     """Local processes (``pool``, or a :func:`~fieldsense.study.pool.local_pool` of
-    ``workers`` of its own), jobs as they finish: the missing cells' preparations first
-    (each written by the worker that prepares it), each cell's tasks once its preparation
-    is written."""
+    ``workers`` of its own), jobs as they finish: the missing cells' preparations first,
+    each cell's tasks once its preparation is written (see :func:`_jobs`)."""
     from concurrent.futures.process import BrokenProcessPool
 
     if not todo:
