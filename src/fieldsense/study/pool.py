@@ -150,7 +150,9 @@ def _quick_exit() -> None:
     """A worker's exit handler, registered at its start, so run after those of the modules
     its jobs imported: its jobs' results are sent and its files written and closed, so
     only its streams need flushing; the interpreter's tear-down of numpy, scipy and
-    matplotlib (0.3-0.7 s a process, which the study would wait for) is skipped."""
+    matplotlib (0.3-0.7 s a process, which the study would wait for) is skipped, and so
+    are exit handlers registered before the worker started (a coverage tool measuring
+    subprocesses would lose the workers' data)."""
     for stream in (sys.stdout, sys.stderr):
         with suppress(Exception):
             stream.flush()
