@@ -135,3 +135,31 @@ def test_a_folder_of_the_previous_layout_scheme_is_refused(cfg: Config, tmp_path
             Store(folder, text)
         new = hashlib.sha256(f"{text}\n{STUDY_SEEDS}".encode()).hexdigest()
         assert Store(tmp_path / f"new{layouts}", text).key == new
+
+
+def test_a_preparation_is_written_past_the_page_cache_with_the_same_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A preparation's file holds exactly its bytes, whether written past the page cache
+    (``O_DIRECT``, sizes padded to 4096 bytes and cut back) or, where that is refused (as
+    some file systems do), as usual."""
+    import errno
+    import os
+
+    from fieldsense.study import prepared
+
+    data = os.urandom(3 * 4096 + 123)  # not a whole number of blocks
+    prepared._write_uncached(tmp_path / "a", data)
+    assert (tmp_path / "a").read_bytes() == data
+    prepared._write_uncached(tmp_path / "b", data[:4096])
+    assert (tmp_path / "b").read_bytes() == data[:4096]
+    real = os.open
+
+    def refuse_direct(path: str, flags: int, *args: int) -> int:
+        if flags & getattr(os, "O_DIRECT", 0):
+            raise OSError(errno.EINVAL, "Invalid argument")
+        return real(path, flags, *args)
+
+    monkeypatch.setattr(os, "open", refuse_direct)
+    prepared._write_uncached(tmp_path / "c", data[:100])
+    assert (tmp_path / "c").read_bytes() == data[:100]

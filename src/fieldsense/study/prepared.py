@@ -24,6 +24,7 @@ folders you trust, as for any pickle.
 from __future__ import annotations
 
 import hashlib
+import mmap
 import os
 import pickle
 import threading
@@ -211,7 +212,7 @@ class CellStore:
         except OSError as exc:
             raise OutputError(f"{self.dir}: cannot be created ({exc.strerror or exc})") from None
         with atomic_path(path) as tmp:
-            tmp.write_bytes(data)
+            _write_uncached(tmp, data)
         self.written[key] = path
         return path
 
@@ -223,6 +224,47 @@ class CellStore:
                 os.replace(bad, bad.with_name(bad.name + ".damaged"))
         self.damaged.clear()
         return n
+
+
+_BLOCK = 4096
+"""Alignment (bytes) of a write that bypasses the page cache: address, size and offset."""
+_BUFFER: list[mmap.mmap] = []
+"""This process's page-aligned buffer for such writes, kept for the next preparation."""
+
+
+def _write_uncached(path: Path, data: bytes) -> None:
+    """Create ``path`` holding ``data``, written past the page cache (``O_DIRECT``) where
+    the system and the file system allow it, else as usual (the bytes on disk are the
+    same). A preparation is written once and read by a few workers: a buffered write of
+    its 60 MB cost 0.5-0.9 s of system time on the 2-core machine the study is timed on
+    (allocating the cache's pages), a direct one 0.05 s, and the readers' buffered reads
+    0.05 s."""
+    direct = getattr(os, "O_DIRECT", 0)
+    if direct:
+        try:
+            _write_direct(path, data, direct)
+            return
+        except OSError:  # refused (file system, alignment) or failed: write as usual
+            pass
+    path.write_bytes(data)
+
+
+def _write_direct(path: Path, data: bytes, flag: int) -> None:
+    size = -(-len(data) // _BLOCK) * _BLOCK
+    if not _BUFFER or len(_BUFFER[0]) < size:
+        _BUFFER[:] = [mmap.mmap(-1, size)]  # anonymous memory is page-aligned
+    view = memoryview(_BUFFER[0])[:size]
+    view[: len(data)] = data
+    view[len(data) :] = bytes(size - len(data))
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | flag, 0o644)
+    try:
+        done = 0
+        while done < size:
+            done += os.write(fd, view[done:])
+        os.ftruncate(fd, len(data))
+    finally:
+        os.close(fd)
+        view.release()
 
 
 @dataclass(frozen=True)
