@@ -41,13 +41,18 @@ def _clear_parts(out: Path) -> None:
 
 
 def test_each_cell_is_prepared_once_and_a_resumed_study_reuses_it(
-    cfg: Config, tmp_path: Path
+    cfg: Config, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Two local workers: every cell prepared once in all (the workers count what they
-    prepare, the runs' tasks included), stored once; a task computed alone in this
-    process, preparing its cell itself, gives the same numbers bitwise. Resumed with every
-    part gone and one preparation damaged, only that one is prepared again, and the
-    numbers are bitwise the same."""
+    """Two local workers on two cores (each writes the cells it prepares): every cell
+    prepared once in all (the workers count what they prepare, the runs' tasks included),
+    stored once; a task computed alone in this process, preparing its cell itself, gives
+    the same numbers bitwise. Resumed with every part gone and one preparation damaged,
+    only that one is prepared again, and the numbers are bitwise the same; resumed on one
+    worker (a core left free: this process writes the preparations), nothing is prepared
+    again and the numbers are the same."""
+    from fieldsense.study import runner
+
+    monkeypatch.setattr(runner, "cores", lambda: 2)
     out = tmp_path / "study"
     store = run_tasks(cfg, out, RUNS, workers=2)
     assert (store.prepared, store.reused) == (CELLS, 0)
@@ -130,3 +135,31 @@ def test_a_folder_of_the_previous_layout_scheme_is_refused(cfg: Config, tmp_path
             Store(folder, text)
         new = hashlib.sha256(f"{text}\n{STUDY_SEEDS}".encode()).hexdigest()
         assert Store(tmp_path / f"new{layouts}", text).key == new
+
+
+def test_a_preparation_is_written_past_the_page_cache_with_the_same_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A preparation's file holds exactly its bytes, whether written past the page cache
+    (``O_DIRECT``, sizes padded to 4096 bytes and cut back) or, where that is refused (as
+    some file systems do), as usual."""
+    import errno
+    import os
+
+    from fieldsense.study import prepared
+
+    data = os.urandom(3 * 4096 + 123)  # not a whole number of blocks
+    prepared._write_uncached(tmp_path / "a", data)
+    assert (tmp_path / "a").read_bytes() == data
+    prepared._write_uncached(tmp_path / "b", data[:4096])
+    assert (tmp_path / "b").read_bytes() == data[:4096]
+    real = os.open
+
+    def refuse_direct(path: str, flags: int, *args: int) -> int:
+        if flags & getattr(os, "O_DIRECT", 0):
+            raise OSError(errno.EINVAL, "Invalid argument")
+        return real(path, flags, *args)
+
+    monkeypatch.setattr(os, "open", refuse_direct)
+    prepared._write_uncached(tmp_path / "c", data[:100])
+    assert (tmp_path / "c").read_bytes() == data[:100]
