@@ -29,11 +29,12 @@ are then evaluated exactly; only exactly evaluated candidates can be flown, so t
 plan's score is exact and at most the best rival's (every rival's score is >= 1).
 
 The rivals are planned concurrently, and so are the splices of each base, in ``threads``
-threads (by default one per core, at most four; one BLAS thread each, through threadpoolctl
-where it is installed) under the spectral solver: each is deterministic and independent of
-the others, so the plan does not depend on the thread count (tested); the numerical work
-runs in BLAS and numpy, which release the interpreter's lock. Other solvers plan in one
-thread (their covariance tables grow as readings come).
+threads (by default one per core, at most four) under the spectral solver, with one BLAS
+thread whatever the count (through threadpoolctl, where it is installed): each is
+deterministic and independent of the others, so the plan does not depend on the thread
+count, to the last bit (tested); the numerical work runs in BLAS and numpy, which release
+the interpreter's lock. Other solvers plan in one thread (their covariance tables grow as
+readings come).
 
 Every candidate keeps the speed, budget and flight region: the rivals do, a splice's prefix
 is a rival's, and its continuation is the grid planner's from the prefix's end with the
@@ -231,7 +232,7 @@ class HedgePlanner:
             return Candidate(plan, expected.curve(plan, times, problem.prior, 0.0), "grid")
 
         threads = self.thread_count(problem)
-        with ThreadPoolExecutor(threads) as pool, _blas_pinned(threads > 1):
+        with ThreadPoolExecutor(threads) as pool, _blas_pinned():
             # the longest first (receding MI, then greedy MI), so that the threads end together
             order = [2, 0, 1] if len(greedy) > 2 else [0, 1]
             futures = {i: pool.submit(rival, greedy[i][1]) for i in order}
@@ -253,17 +254,16 @@ class HedgePlanner:
         return sorted(rivals + splices, key=lambda c: c.score)  # stable: ties keep the order
 
 
-def _blas_pinned(pin: bool) -> AbstractContextManager[object]:
-    """One BLAS thread while ``pin`` (threads of our own already share the cores), where
-    threadpoolctl is installed; otherwise nothing."""
-    if pin:
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:  # pragma: no cover - the distributed extra brings it
-            return nullcontext()
-        limits: AbstractContextManager[object] = threadpool_limits(1)
-        return limits
-    return nullcontext()
+def _blas_pinned() -> AbstractContextManager[object]:
+    """One BLAS thread, whatever the planner's own thread count (its threads share the
+    cores, and the same BLAS threads give the same rounding: the plan, to the last bit,
+    does not depend on the count), where threadpoolctl is installed; otherwise nothing."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - the distributed extra brings it
+        return nullcontext()
+    limits: AbstractContextManager[object] = threadpool_limits(1)
+    return limits
 
 
 def _splices(
