@@ -139,12 +139,11 @@ def _study(args: argparse.Namespace, cfg: Config, out: Path, runs: int) -> int:
                 workers=args.workers,
                 scheduler=args.scheduler,
                 progress=None if args.quiet else print_progress(),
-                announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
+                announce=_announcer(args),
                 pool=pool,
             )
         except StudyInterruptedError as exc:
-            print(f"fieldsense simulate: {exc}", file=sys.stderr)
-            return 130 if str(exc).startswith("interrupted") else 1
+            return _stopped(exc)
         res = collect(cfg, store, runs)
         drawing = _draw_figures(out, cfg, res, pool)
         write_results(out / "results.nc", cfg, res)
@@ -298,11 +297,10 @@ def _sweep(args: argparse.Namespace, cfg: Any, out: Path) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             progress=None if args.quiet else print_progress,
-            announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
+            announce=_announcer(args),
         )
     except StudyInterruptedError as exc:
-        print(f"fieldsense simulate: {exc}", file=sys.stderr)
-        return 130 if str(exc).startswith("interrupted") else 1
+        return _stopped(exc)
     write_sweep_results(out / "results.nc", sweep_dataset(axes, results))
     rows = []
     for combo, _, res in results:
@@ -355,11 +353,10 @@ def _fleet(args: argparse.Namespace, cfg: Any, out: Path) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             progress=None if args.quiet else print_progress,
-            announce=None if args.quiet else lambda text: print(text, file=sys.stderr),
+            announce=_announcer(args),
         )
     except StudyInterruptedError as exc:
-        print(f"fieldsense simulate: {exc}", file=sys.stderr)
-        return 130 if str(exc).startswith("interrupted") else 1
+        return _stopped(exc)
     rows = fleet_rows(cfg, results)
     write_csv(out / "fleet.csv", rows)
     fleet_figure(out / "fleet.png", results)
@@ -371,3 +368,15 @@ def _fleet(args: argparse.Namespace, cfg: Any, out: Path) -> int:
     for line in fleet_lines(rows):
         print(line)
     return 0
+
+
+def _stopped(exc: Exception) -> int:
+    """Say why a study stopped (what it kept is on disk): status 130 when interrupted (the
+    shell's for Ctrl-C), 1 when a worker failed."""
+    print(f"fieldsense simulate: {exc}", file=sys.stderr)
+    return 130 if str(exc).startswith("interrupted") else 1
+
+
+def _announcer(args: argparse.Namespace) -> Callable[[str], None] | None:
+    """Where a study's announcements go: standard error, or nowhere with ``--quiet``."""
+    return None if args.quiet else lambda text: print(text, file=sys.stderr)
