@@ -232,3 +232,23 @@ def test_max_memory_counts_the_dense_study_cells(
     assert "dense study cells" in err[0]
     assert "--max-memory" in err[0]
     assert not out.exists()
+
+
+def test_max_memory_counts_every_sweep_point_as_it_will_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A sweep point whose cells are larger than the base configuration's (a longer flight)
+    is counted as it will run: refused in one line, before any point is written."""
+    path = tmp_path / "rough.toml"
+    path.write_text('[field]\nmodel = "matern32"\n')
+    base = load(path)
+    longer = base.with_values(platform={"budget_s": 150.0})
+    assert dense_bytes(longer) > dense_bytes(base)
+    limit = str(int(0.5 * (dense_bytes(base) + dense_bytes(longer))))  # only the base fits
+    out = tmp_path / "out"
+    argv = ["simulate", str(path), "--out", str(out), "--workers", "1", "--max-memory", limit]
+    assert main([*argv, "--sweep", "platform.budget_s=120,150"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "1 dense study cells prepared at once" in err[0]
+    assert not out.exists()

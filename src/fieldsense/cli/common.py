@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -86,11 +85,6 @@ def load_config(args: argparse.Namespace) -> Config:
 
     cfg = config.load(args.config)
     budgets.check(cfg, args.command, max_memory(args))
-    if args.command == "simulate":  # the study's own solver choice, counted too
-        from fieldsense.study.solver import check_memory
-
-        limit = max_memory(args) or budgets.physical_memory()
-        check_memory(cfg, float(limit), getattr(args, "workers", None) or os.cpu_count() or 1)
     note = noise_note(cfg)
     if note is not None and args.command != "estimate":  # estimate states the exact floor
         print(f"fieldsense {args.command}: {note}", file=sys.stderr)

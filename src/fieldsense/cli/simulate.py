@@ -131,6 +131,7 @@ def _study(args: argparse.Namespace, cfg: Config, out: Path, runs: int) -> int:
         )
         from fieldsense.study.runner import StudyInterruptedError, print_progress, run_tasks
 
+        _check_memory(args, [cfg])  # here: the workers import meanwhile
         try:
             store = run_tasks(
                 cfg,
@@ -279,6 +280,7 @@ def _sweep(args: argparse.Namespace, cfg: Any, out: Path) -> int:
     from fieldsense.study.runner import StudyInterruptedError, print_progress
     from fieldsense.study.sweep import (
         parse_sweep,
+        points,
         run_sweep,
         sweep_claims,
         sweep_dataset,
@@ -287,6 +289,7 @@ def _sweep(args: argparse.Namespace, cfg: Any, out: Path) -> int:
     from fieldsense.study.sweep_plots import best_planner_figure
 
     axes = parse_sweep(args.sweep, cfg)
+    _check_memory(args, [point for _, point in points(cfg, axes)])
     tic = time.perf_counter()
     try:
         results = run_sweep(
@@ -335,6 +338,7 @@ def _fleet(args: argparse.Namespace, cfg: Any, out: Path) -> int:
     from fieldsense.study.fleet import (
         fleet_figure,
         fleet_lines,
+        fleet_points,
         fleet_rows,
         parse_drones,
         run_fleet,
@@ -343,6 +347,7 @@ def _fleet(args: argparse.Namespace, cfg: Any, out: Path) -> int:
     from fieldsense.study.runner import StudyInterruptedError, print_progress
 
     drones = parse_drones(args.drones)
+    _check_memory(args, [point for _, point in fleet_points(cfg, drones)])
     tic = time.perf_counter()
     try:
         results = run_fleet(
@@ -380,3 +385,19 @@ def _stopped(exc: Exception) -> int:
 def _announcer(args: argparse.Namespace) -> Callable[[str], None] | None:
     """Where a study's announcements go: standard error, or nowhere with ``--quiet``."""
     return None if args.quiet else lambda text: print(text, file=sys.stderr)
+
+
+def _check_memory(args: argparse.Namespace, cfgs: list[Config]) -> None:
+    """Refuse, before any work, a study whose dense cells exceed ``--max-memory`` (each
+    point's configuration, as it will run; :func:`fieldsense.study.solver.check_memory`):
+    with ``--scheduler`` one cell at a time is counted, the workers being elsewhere."""
+    import os
+
+    from fieldsense.budgets import physical_memory
+    from fieldsense.cli.common import max_memory
+    from fieldsense.study.solver import check_memory
+
+    limit = float(max_memory(args) or physical_memory())
+    workers = 1 if args.scheduler else (args.workers or os.cpu_count() or 1)
+    for cfg in cfgs:
+        check_memory(cfg, limit, workers)

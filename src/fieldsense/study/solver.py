@@ -90,11 +90,12 @@ def dense_bytes(cfg: Config) -> float:
     return 8.0 * (3 * with_lattice**2 + n * n + 2 * n * cells)
 
 
-def takes_dense(cfg: Config) -> bool:
-    """Whether the study of ``cfg`` takes the tabulated dense solver (module docstring)."""
+def takes_dense(cfg: Config, prior: Posterior | None = None) -> bool:
+    """Whether the study of ``cfg`` takes the tabulated dense solver (module docstring);
+    ``prior``: ``cfg``'s own prior, if already built."""
     if cfg.solver.method != "auto" or dense_bytes(cfg) > DENSE_BYTES:
         return False
-    return isinstance(prior_from_config(cfg), LocalPosterior)
+    return isinstance(prior_from_config(cfg) if prior is None else prior, LocalPosterior)
 
 
 def check_memory(cfg: Config, limit: float, workers: int) -> None:
@@ -117,9 +118,8 @@ def check_memory(cfg: Config, limit: float, workers: int) -> None:
 
 def study_prior(cfg: Config) -> Posterior:
     """The prior a study's cells plan and estimate with (see the module docstring)."""
-    if takes_dense(cfg):
-        return _tabled(render(cfg))
-    return prior_from_config(cfg)
+    prior = prior_from_config(cfg)
+    return _tabled(render(cfg)) if takes_dense(cfg, prior) else prior
 
 
 @lru_cache(maxsize=2)

@@ -217,7 +217,7 @@ def ned_to_enu(p: Array) -> Array:
     applied as the permutation and sign it is (no ``inf * 0``: a damaged infinite
     coordinate stays infinite, and is rejected downstream as non-finite)."""
     ned = np.asarray(p, dtype=float).reshape(-1, 3)
-    return np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2]]).astype(np.float64)
+    return np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2]])
 
 
 def ned_frd_to_enu_flu(q: Array) -> Array:
