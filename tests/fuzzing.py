@@ -23,6 +23,7 @@ import functools
 import io
 import struct
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -297,20 +298,28 @@ def seeds(folder: str) -> dict[str, bytes]:
 
 def check(target: Target, data: bytes, path: Path) -> tuple[str, str]:
     """Write ``data`` to ``path`` and read it with ``target``: ``("accepted", "")``,
-    ``("refused", message)`` or ``("finding", what went wrong)`` (one line)."""
+    ``("refused", message)`` or ``("finding", what went wrong)`` (one line). A numeric
+    RuntimeWarning on the way (an overflow, an invalid cast) is a finding too: a number
+    was garbage somewhere, even if the case was then read or refused."""
     path.write_bytes(data)
     tic = time.perf_counter()
     outcome, detail = "accepted", ""
-    try:
-        target.read(path)
-    except InputError as exc:
-        outcome, detail = "refused", str(exc)
-        if "\n" in detail:
-            outcome = "finding"
-            detail = f"InputError of {len(detail.splitlines())} lines: {detail[:120]!r}"
-    except Exception as exc:  # the finding this harness looks for
-        first = str(exc).splitlines()[0][:160] if str(exc).strip() else ""
-        return "finding", f"{type(exc).__name__}: {first}"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        try:
+            target.read(path)
+        except InputError as exc:
+            outcome, detail = "refused", str(exc)
+            if "\n" in detail:
+                outcome = "finding"
+                detail = f"InputError of {len(detail.splitlines())} lines: {detail[:120]!r}"
+        except Exception as exc:  # the finding this harness looks for
+            first = str(exc).splitlines()[0][:160] if str(exc).strip() else ""
+            return "finding", f"{type(exc).__name__}: {first}"
+    numeric = [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    if numeric:
+        w = numeric[0]
+        return "finding", f"RuntimeWarning ({outcome}): {w.message} at {w.filename}:{w.lineno}"
     elapsed = time.perf_counter() - tic
     if elapsed > SLOW_S:
         return "finding", f"slow: {elapsed:.1f} s ({outcome})"

@@ -37,3 +37,27 @@ def test_mutated_logs_are_read_or_refused_in_one_line(
     name: str, seeds: dict[str, bytes], tmp_path: Path
 ) -> None:
     fuzzing.assert_handled(name, seeds, CASES[name], tmp_path)
+
+
+def test_a_numeric_warning_on_the_way_is_a_finding(tmp_path: Path) -> None:
+    """The harness itself: a reader that reads (or refuses) a file while numpy warns of an
+    overflow has computed a garbage number on the way, and the case is a finding."""
+    import numpy as np
+
+    from fieldsense.errors import InputError
+
+    def overflowing(_: Path) -> None:
+        np.array([1e308]) * 10.0
+
+    def refusing(_: Path) -> None:
+        np.array([1e308]) * 10.0
+        raise InputError("x: refused")
+
+    for read in (overflowing, refusing):
+        outcome, detail = fuzzing.check(fuzzing.Target("t", ".bin", read), b"", tmp_path / "c")
+        assert outcome == "finding"
+        assert detail.startswith("RuntimeWarning")
+        assert "overflow" in detail
+    assert fuzzing.check(fuzzing.Target("t", ".bin", lambda _: None), b"", tmp_path / "d")[0] == (
+        "accepted"
+    )
