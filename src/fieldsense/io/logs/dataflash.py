@@ -330,7 +330,8 @@ def _decode(reader: Any, type_id: int) -> Records:
     for k, (column, mult) in enumerate(zip(fmt.columns, fmt.msg_mults, strict=False)):
         values = records[f"f{k}"]
         if values.dtype.kind in "iuf":
-            scaled = values.astype(float)
+            with np.errstate(invalid="ignore"):  # a signalling NaN stays NaN: rejected later
+                scaled = values.astype(float)
             if mult is not None:
                 scaled = scaled / (1 / mult) if 0.0 < mult < 1.0 else scaled * mult
             out[column] = scaled
