@@ -229,7 +229,7 @@ def test_max_memory_counts_the_dense_study_cells(
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
-    assert "dense study cells" in err[0]
+    assert "2 dense study cells prepared at once" in err[0]
     assert "--max-memory" in err[0]
     assert not out.exists()
 
@@ -250,5 +250,5 @@ def test_max_memory_counts_every_sweep_point_as_it_will_run(
     assert main([*argv, "--sweep", "platform.budget_s=120,150"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
-    assert "1 dense study cells prepared at once" in err[0]
+    assert "1 dense study cell prepared at once" in err[0]
     assert not out.exists()

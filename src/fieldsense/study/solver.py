@@ -109,7 +109,8 @@ def check_memory(cfg: Config, limit: float, workers: int) -> None:
     need = at_once * dense_bytes(cfg)
     if need > limit:
         raise BudgetError(
-            f"would need {format_size(need)} for {at_once} dense study cells prepared at once, "
+            f"would need {format_size(need)} for {at_once} dense study "
+            f"{'cell' if at_once == 1 else 'cells'} prepared at once, "
             f"{format_size(dense_bytes(cfg))} each (the study's solver for this kernel under "
             f"[solver] method = 'auto'; limit {format_size(limit)}, --max-memory); lower "
             f"--workers, or set [solver] method = 'local' (nearest-neighbour)"
