@@ -6,7 +6,8 @@ The floor is the work no implementation of the information-form update can skip
 (:func:`fieldsense.gp.spectral.flop_floor`: the rank-``N`` update ``N M^2``, one Cholesky
 ``M^3 / 3``, the inverse from it ``2 M^3 / 3``; plus the std map's largest separable
 product ``2 n_x J_x M``), divided by the dgemm rate measured here on a 1,500 x 1,500 product
-with the same BLAS and threads. The target (issue 11) is a time within 2x of that floor.
+with the same BLAS and threads, timed in turn with each update so that both see the same
+machine. The target (issue 11) is a time within 2x of that floor.
 BLAS threads are pinned with threadpoolctl and printed; the machine may be shared.
 """
 
@@ -30,22 +31,11 @@ from fieldsense.sensing.readings import field_values, observe
 from fieldsense.sensing.sensors import PointSensor
 
 
-def median_time(fn: Callable[[], object], repeats: int) -> float:
-    """Median wall time (s) of ``repeats`` calls after one warm-up call."""
+def wall(fn: Callable[[], object]) -> float:
+    """Wall time (s) of one call."""
+    t = time.perf_counter()
     fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
-
-
-def dgemm_rate(repeats: int) -> float:
-    """Measured dgemm rate (flop/s) of scipy's BLAS on a 1,500 x 1,500 product."""
-    a = np.asfortranarray(np.random.default_rng(0).standard_normal((1500, 1500)))
-    t = median_time(lambda: blas.dgemm(1.0, a, a), repeats)
-    return 2 * 1500**3 / t
+    return time.perf_counter() - t
 
 
 def main() -> None:
@@ -75,15 +65,24 @@ def main() -> None:
     def run() -> object:
         return prior.condition(readings).predict(area)
 
-    t = median_time(run, args.repeats)
-    rate = dgemm_rate(args.repeats)
+    # the update and the dgemm that sets the floor alternate, so that both see the same
+    # machine: each repeat gives its own ratio, and the medians are printed
+    a = np.asfortranarray(np.random.default_rng(0).standard_normal((1500, 1500)))
     flops = flop_floor(len(readings), m) + 2 * area.shape[1] * jx * m
-    floor = flops / rate
-    ratio = t / floor
+    times, rates = [], []
+    run()
+    blas.dgemm(1.0, a, a)
+    for _ in range(args.repeats):
+        times.append(wall(run))
+        rates.append(2 * 1500**3 / wall(lambda: blas.dgemm(1.0, a, a)))
+    ratios = [t * r / flops for t, r in zip(times, rates, strict=True)]
+    t, rate, ratio = (statistics.median(v) for v in (times, rates, ratios))
     print(
-        f"spectral, 5,000 point readings -> 80 x 80 mean and std, M = {m}: {1e3 * t:.1f} ms; "
-        f"floor {flops / 1e9:.2f} GFLOP at the measured dgemm {rate / 1e9:.1f} GFLOP/s = "
-        f"{1e3 * floor:.1f} ms; ratio {ratio:.2f} (target <= 2: {'PASS' if ratio <= 2 else 'FAIL'})"
+        f"spectral, 5,000 point readings -> 80 x 80 mean and std, M = {m}: {1e3 * t:.1f} ms "
+        f"(median of {args.repeats}); floor {flops / 1e9:.2f} GFLOP at the measured dgemm "
+        f"{rate / 1e9:.1f} GFLOP/s = {1e3 * flops / rate:.1f} ms; ratio {ratio:.2f} (median "
+        f"of the repeats' ratios, {min(ratios):.2f}-{max(ratios):.2f}; target <= 2: "
+        f"{'PASS' if ratio <= 2 else 'FAIL'})"
     )
 
 

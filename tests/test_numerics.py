@@ -228,23 +228,26 @@ def test_spectral_prior_is_the_spectral_solver() -> None:
     assert isinstance(prior, SpectralPosterior)
 
 
+@pytest.mark.parametrize("mu0", [MU0, 28.0, 25.5])
 @pytest.mark.parametrize("method", ["dense", "spectral"])
-def test_identical_readings_at_tiny_noise(method: str) -> None:
+def test_identical_readings_at_tiny_noise(method: str, mu0: float) -> None:
     """Issue 8: 1,000 identical readings at noise 1e-12 raised LinAlgError in both solvers.
     Oracle (closed form, C = sill 11' + r I): the GLS level is the readings' average and
-    so is the mean everywhere; the variance at the pose is sill r / (n sill + r) +
-    r^2 / (n (n sill + r)) with r the stated effective noise variance."""
+    so is the mean everywhere, whatever the prior mean; the variance at the pose is
+    sill r / (n sill + r) + r^2 / (n (n sill + r)) with r the stated effective noise variance.
+    The spectral solver once put the level 5e-5 degC off at a prior mean of 28 degC without
+    a word (its quadratic forms subtracted numbers near n / r); it must be right or refuse."""
     n, sill = 1000, 36.0
     rng = np.random.default_rng(1000)
     xy = np.full((n, 2), 0.5)
     v = 25.0 + 1e-12 * rng.standard_normal(n)
     prior = make_prior(
-        Gaussian(sill, 0.3), [0.0, 0.0], [SIDE, SIDE], mean=MU0, mean_std=math.inf, method=method
+        Gaussian(sill, 0.3), [0.0, 0.0], [SIDE, SIDE], mean=mu0, mean_std=math.inf, method=method
     )
-    post = prior.condition(observe(PointSensor(1e-12), Poses.nadir(xy, 1.0), v))
-    try:
+    try:  # the spectral solver may refuse, conditioning or predicting, pointing to dense
+        post = prior.condition(observe(PointSensor(1e-12), Poses.nadir(xy, 1.0), v))
         est = post.predict_points(np.array([[0.5, 0.5], [0.1, 0.9]]))
-    except InputError as exc:  # the spectral solver may refuse, pointing to the dense one
+    except InputError as exc:
         text = str(exc)
         assert method == "spectral"
         assert "[solver] method = 'dense'" in text

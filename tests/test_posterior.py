@@ -327,6 +327,38 @@ def test_basis_factors_equal_the_sines_they_stand_for() -> None:
     j = np.arange(1, basis.modes[0] + 1)
     direct = np.sin(np.pi * j * (x[:, None] - basis.centre[0] + lw) / (2 * lw)) / np.sqrt(lw)
     np.testing.assert_allclose(basis.axis(x, 0), direct, rtol=0, atol=1e-12)
+    # more points than one block of the recurrence, in a 2-D array (readings x nodes)
+    xs = np.random.default_rng(5).uniform(LOWER[0], UPPER[0], (300, 70))
+    direct = np.sin(np.pi * j * (xs[..., None] - basis.centre[0] + lw) / (2 * lw)) / np.sqrt(lw)
+    np.testing.assert_allclose(basis.axis(xs, 0), direct, rtol=0, atol=1e-12)
+
+
+def test_spectral_inverse_and_std_map_equal_their_definitions() -> None:
+    """The blocked triangular inverse and the symmetric inverse from it equal
+    ``numpy.linalg.inv`` (to 1e-10 relative at condition number ~1e3), and the separable std
+    map equals ``diag(Phi D Sigma D Phi')`` from the point features (to 1e-12)."""
+    from fieldsense.gp.spectral import _inverse, _triangular_inverse
+
+    basis = SpectralBasis.fit(MODEL, LOWER, UPPER, tol=1e-6)
+    assert basis is not None
+    m = basis.size
+    rng = np.random.default_rng(6)
+    a = rng.standard_normal((m, m + 50))
+    sigma = a @ a.T / (m + 50) + 0.05 * np.eye(m)
+    low = np.linalg.cholesky(sigma)
+    want = np.linalg.inv(sigma)
+    scale = np.max(np.abs(want))
+    tri = _triangular_inverse(np.asfortranarray(low), "test matrix")
+    np.testing.assert_allclose(tri, np.linalg.inv(low), rtol=0, atol=1e-10 * np.max(np.abs(tri)))
+    assert np.all(np.triu(tri, 1) == 0.0)
+    np.testing.assert_allclose(
+        _inverse(np.asfortranarray(low), "test matrix"), want, atol=1e-10 * scale
+    )
+    cov = sigma / np.max(np.diag(sigma))
+    phi = basis.point_features(AREA.cells)
+    direct = np.einsum("nm,nm->n", phi @ cov, phi).reshape(AREA.shape)
+    got = basis.grid_variance(cov, AREA.x, AREA.y)
+    np.testing.assert_allclose(got, direct, rtol=0, atol=1e-12 * np.max(direct))
 
 
 @pytest.mark.parametrize("method", ["dense", "spectral"])

@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import blas, lapack
+from scipy.linalg import blas, lapack, solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
@@ -41,9 +42,12 @@ from fieldsense.gp.numerics import (
     floor_note,
     spectral_reason,
 )
-from fieldsense.gp.posterior import Posterior, Summary
+from fieldsense.gp.posterior import Posterior, Summary, mean_shift
 from fieldsense.sensing.readings import Readings
 from fieldsense.sensing.sensors import Footprint
+
+_FEATURE_ROWS = 256  # readings per block of :meth:`SpectralBasis.features` (1.5 MB at M = 729)
+_AXIS_POINTS = 16384  # points per block of :meth:`SpectralBasis.axis` (4.7 MB at J = 36)
 
 
 @dataclass(frozen=True)
@@ -83,16 +87,24 @@ class SpectralBasis:
         """One-dimensional factors ``(..., J_dim)`` at coordinates along axis ``dim``."""
         lw = float(self.half_width[dim])
         theta = np.pi * (np.asarray(coord, dtype=float) - self.centre[dim] + lw) / (2 * lw)
-        out = np.empty((*theta.shape, self.modes[dim]))
+        flat, jn = theta.reshape(-1), self.modes[dim]
+        out = np.empty((flat.size, jn))
+        rows = np.empty((jn, min(flat.size, _AXIS_POINTS)))
         # sin(j theta) by the recurrence s_{j+1} = 2 cos(theta) s_j - s_{j-1}: two
-        # transcendental calls per point instead of J (errors grow like j eps: 1e-14 at J = 60)
-        out[..., 0] = np.sin(theta)
-        if self.modes[dim] > 1:
-            two_cos = 2.0 * np.cos(theta)
-            out[..., 1] = two_cos * out[..., 0]
-            for j in range(2, self.modes[dim]):
-                out[..., j] = two_cos * out[..., j - 1] - out[..., j - 2]
-        return out / math.sqrt(lw)
+        # transcendental calls per point instead of J (errors grow like j eps: 1e-14 at J = 60);
+        # mode by mode over a block of points (contiguous rows), then transposed into place
+        for i in range(0, flat.size, _AXIS_POINTS):
+            t = flat[i : i + _AXIS_POINTS]
+            r = rows[:, : t.size]
+            r[0] = np.sin(t)
+            if jn > 1:
+                two_cos = 2.0 * np.cos(t)
+                np.multiply(two_cos, r[0], out=r[1])
+                for j in range(2, jn):
+                    np.multiply(two_cos, r[j - 1], out=r[j])
+                    r[j] -= r[j - 2]
+            np.divide(r.T, math.sqrt(lw), out=out[i : i + t.size])
+        return out.reshape(*theta.shape, jn)
 
     def check_inside(self, xy: Array) -> None:
         """Refuse points ``(..., 2)`` outside the region where the kernel error is bounded."""
@@ -106,16 +118,43 @@ class SpectralBasis:
                 f"{self.upper[1]:.3f}] m; build the prior over a larger extent"
             )
 
-    def features(self, fp: Footprint) -> Array:
-        """Whitened features ``(n, M)`` of readings: ``h_j = scale_j sum_q w_q phi_j(p_q)``."""
+    def features(
+        self, fp: Footprint, row_scale: Array | None = None, whiten: bool = True, extra: int = 0
+    ) -> Array:
+        """Whitened features ``(n, M)`` of readings: ``h_j = scale_j sum_q w_q phi_j(p_q)``,
+        each row times ``row_scale`` (``(n,)``) if given; without the factors ``scale_j``
+        when not ``whiten`` (the caller applies them to ``M``-sized results instead); and
+        ``extra`` columns of zeros after them (``(n, M + extra)``), where a caller puts
+        vectors that one pass over the rows should carry along.
+
+        Written block by block into one array: the outer products and the whitening of a
+        block are done while it is in cache, and no second ``(n, M)`` array is allocated (at
+        ``n = 5,000``, ``M = 729`` its page faults alone cost 3 ms).
+        """
         self.check_inside(fp.points[fp.weights > 0])
-        fx = self.axis(fp.points[..., 0], 0)
-        fy = self.axis(fp.points[..., 1], 1)
-        if fp.weights.shape[1] == 1:  # one node: an outer product per reading
-            h = (fx[:, 0, :] * fp.weights)[:, :, None] * fy[:, 0, None, :]
-        else:
-            h = np.matmul((fx * fp.weights[..., None]).transpose(0, 2, 1), fy)  # (n, J_x, J_y)
-        return np.asarray(h.reshape(len(fp), -1) * self.scale, dtype=np.float64)
+        jx, jy = self.modes
+        n, m = len(fp), jx * jy
+        w = fp.weights if row_scale is None else fp.weights * row_scale[:, None]
+        fx = self.axis(fp.points[..., 0], 0) * w[..., None]  # (n, q, J_x)
+        fy = self.axis(fp.points[..., 1], 1)  # (n, q, J_y)
+        out = np.empty((n, m + extra))
+        out[:, m:] = 0.0
+        o3 = out[:, :m].reshape(n, jx, jy)  # a view: rows keep their stride, columns split
+        s2 = self.scale.reshape(jx, jy)
+        for i in range(0, n, _FEATURE_ROWS):
+            j = min(n, i + _FEATURE_ROWS)
+            if w.shape[1] == 1:  # one node: an outer product per reading
+                np.einsum("na,nb->nab", fx[i:j, 0], fy[i:j, 0], out=o3[i:j])
+            else:
+                np.matmul(fx[i:j].transpose(0, 2, 1), fy[i:j], out=o3[i:j])
+            if whiten:
+                o3[i:j] *= s2
+        return out
+
+    @cached_property
+    def scale_outer(self) -> Array:
+        """``scale scale'`` ``(M, M)``, computed once per basis."""
+        return np.asarray(np.outer(self.scale, self.scale), dtype=np.float64)
 
     def point_features(self, xy: Array) -> Array:
         """Whitened features ``(p, M)`` at ground points ``(p, 2)``."""
@@ -138,11 +177,19 @@ class SpectralBasis:
         """``phi(p)^T diag(s) cov diag(s) phi(p)`` on the grid ``(ny, nx)`` (separable)."""
         self.check_inside(np.array([[x.min(), y.min()], [x.max(), y.max()]]))
         jx, jy = self.modes
-        s = cov * np.outer(self.scale, self.scale)
+        # S[a, c, b, d] = scale_ab cov[ab, cd] scale_cd, the x modes first (one strided pass)
+        four = (jx, jy, jx, jy)
+        s = np.empty((jx, jx, jy, jy))
+        np.multiply(
+            cov.reshape(four).transpose(0, 2, 1, 3),
+            self.scale_outer.reshape(four).transpose(0, 2, 1, 3),
+            out=s,
+        )
         ax, ay = self.axis(x, 0), self.axis(y, 1)
-        # U[x, b, c, d] = sum_a ax[x, a] S[a, b, c, d]; then contract c with ax again.
-        u = (ax @ s.reshape(jx, -1)).reshape(x.size, jy, jx, jy)
-        v = np.einsum("xbcd,xc->xbd", u, ax, optimize=True)
+        # V[x, b, d] = sum_ac ax[x, a] ax[x, c] S[a, c, b, d]: one (n_x, J_x^2) x (J_x^2, J_y^2)
+        # product; then the quadratic form in ay for each (y, x)
+        a2 = (ax[:, :, None] * ax[:, None, :]).reshape(x.size, jx * jx)
+        v = (a2 @ s.reshape(jx * jx, jy * jy)).reshape(x.size, jy, jy)
         w = np.einsum("yb,xbd->yxd", ay, v, optimize=True)
         return np.asarray(np.einsum("yxd,yd->yx", w, ay, optimize=True), dtype=np.float64)
 
@@ -252,15 +299,69 @@ def _cholesky(a: Array, what: str, lower_filled: bool = False) -> Array:
 
 
 def _inverse(chol: Array, what: str) -> Array:
-    """Symmetric inverse from a lower Cholesky factor (LAPACK ``dpotri``, ``2 M^3 / 3``)."""
-    inv, info = lapack.dpotri(chol, lower=1)
+    """Symmetric inverse ``L^-T L^-1`` from a lower Cholesky factor ``L`` (``2 M^3 / 3``):
+    the triangular inverse by :func:`_triangular_inverse`, then LAPACK ``dlauum``."""
+    inv, info = lapack.dlauum(_triangular_inverse(chol, what), lower=1)
     if info != 0:
-        raise NumericalError(
-            f"spectral solver: the {what} is singular in double precision; {SPECTRAL_FIX}"
-        )
-    out = inv + inv.T  # dpotri leaves the upper triangle of the (clean) factor: zeros
+        raise NumericalError(f"spectral solver: the {what} could not be inverted; {SPECTRAL_FIX}")
+    out = inv + inv.T  # dlauum leaves the upper triangle of the (lower) inverse: zeros
     out[np.diag_indices_from(out)] *= 0.5
     return np.asarray(out, dtype=np.float64)
+
+
+def _triangular_inverse(low: Array, what: str) -> Array:
+    """Inverse of the lower triangular ``low`` (Fortran order), zero above the diagonal.
+
+    By halves, ``[[A, 0], [B, C]]^-1 = [[A^-1, 0], [-C^-1 B A^-1, C^-1]]`` with the two
+    products as triangular matrix products (``dtrmm``), down to LAPACK ``dtrtri`` on blocks
+    of at most ``_TRTRI_BLOCK``: 2x faster here than one single-threaded ``dtrtri`` at
+    ``M = 729``, with the same ``M^3 / 3`` flops."""
+    m = low.shape[0]
+    if m <= _TRTRI_BLOCK:
+        out, info = lapack.dtrtri(low, lower=1)
+        if info != 0:
+            raise NumericalError(
+                f"spectral solver: the {what} is singular in double precision; {SPECTRAL_FIX}"
+            )
+        return np.asarray(out, dtype=np.float64)
+    k = m // 2
+    out = np.zeros((m, m), order="F")
+    out[:k, :k] = a = _triangular_inverse(low[:k, :k], what)
+    out[k:, k:] = c = _triangular_inverse(low[k:, k:], what)
+    ba = blas.dtrmm(1.0, a, np.asfortranarray(low[k:, :k]), side=1, lower=1)  # B A^-1
+    out[k:, :k] = blas.dtrmm(-1.0, c, ba, side=0, lower=1, overwrite_b=1)  # -C^-1 B A^-1
+    return out
+
+
+_TRTRI_BLOCK = 128
+
+
+_CHECK_KAPPA = 1e6  # information matrices this ill-conditioned get their rounding checked
+MAP_ROUNDING = 1e-6
+"""Rounding of the spectral mean map accepted, relative to ``1 + |shift| + sqrt(sill)``
+(degC): a hundredth of the solver's stated accuracy of 1e-4 of the data's scale."""
+
+
+def _rows_times(at: Array, v: Array) -> Array:
+    """``A[:, :M] v`` for the batch ``A = at'`` (``(k, M + c)``, Fortran ``at``) and ``v``
+    ``(M, p)``: one pass over the rows (the ``c`` trailing columns meet zeros)."""
+    pad = np.zeros((at.shape[0], v.shape[1]), order="F")
+    pad[: v.shape[0]] = v
+    return np.asarray(blas.dgemm(1.0, at, pad, trans_a=1), dtype=np.float64)
+
+
+def _quads(at: Array, d: Array, res: Array, z: Array, old: Array | None) -> Array:
+    """``e' S^-1 e'`` for the columns ``e`` of ``res`` (``(k, c)``, whitened residuals of a
+    batch with features ``G = G0 diag(d)``, ``G0`` the leading columns of ``at'``), given
+    ``z = P^-1 G' e``: ``(e - G z)'(e' - G z') + z' Sigma^-1 z'`` with ``Sigma = old old'``
+    (``I`` when ``old`` is ``None``).
+
+    The fit's residual plus its penalty: two non-negative parts, stationary in ``z`` (an
+    error in ``z`` changes them at second order only), where ``e' R^-1 e - g' P^-1 g`` would
+    subtract numbers as large as ``n / r`` (readings at the noise floor)."""
+    fit = res - _rows_times(at, d[:, None] * z)
+    pen = z if old is None else solve_triangular(old, z, lower=True, check_finite=False)
+    return np.asarray(fit.T @ fit + pen.T @ pen, dtype=np.float64)
 
 
 def flop_floor(n: int, m: int) -> float:
@@ -275,7 +376,7 @@ def flop_floor(n: int, m: int) -> float:
 class Gain:
     """One batch's update of the weights' mean, for any values of its readings.
 
-    With ``m`` the known-mean posterior mean of the weights before the batch (``Sigma b_u``)
+    With ``m`` the known-mean posterior mean of the weights before the batch (``m_u``)
     and ``u = v - mu_0`` the batch's residuals, ``m' = m + K (u - H m)`` (the Kalman form of
     Eq. 4), and ``1' C^-1 u`` grows by ``z1' (u - H m)``.
 
@@ -286,7 +387,7 @@ class Gain:
     K
         ``(M, k)`` gain ``Sigma H' S^-1``.
     z1
-        ``(k,)`` ``S^-1 (1 - H Sigma b_1)``.
+        ``(k,)`` ``S^-1 (1 - H m_1)``.
     """
 
     H: Array
@@ -296,12 +397,16 @@ class Gain:
 
 @dataclass(frozen=True)
 class SpectralPosterior(Posterior):
-    """Posterior of the basis weights ``z ~ N(0, I)``: covariance ``Sigma``, information
-    vectors ``b_u = H' R^-1 u`` and ``b_1 = H' R^-1 1`` (so that ``k' C^-1 u = h' Sigma b_u``).
+    """Posterior of the basis weights ``z ~ N(0, I)``: covariance ``Sigma`` and the means
+    ``m_u = Sigma H' R^-1 u`` and ``m_1 = Sigma H' R^-1 1`` of the weights given the residuals
+    ``u = v - mu_0`` and given ones (so that ``k' C^-1 u = h' m_u``, ``k' C^-1 1 = h' m_1``).
 
     Each batch ``H`` (whitened features) updates ``Sigma`` by Woodbury,
     ``Sigma' = Sigma - B S^-1 B'`` with ``B = Sigma H'`` and ``S = H B + R``: ``O(M^2)`` per
-    reading. Build the prior with :func:`SpectralPosterior.prior`.
+    reading, and each mean by its Kalman step ``m' = m + K (e - H m)``. The means are kept,
+    not the information vectors ``H' R^-1 u``: those grow like ``n / r`` and their
+    difference, which the map needs, would be lost to rounding when the readings are nearly
+    noiseless. Build the prior with :func:`SpectralPosterior.prior`.
     """
 
     model: CovarianceModel
@@ -310,8 +415,8 @@ class SpectralPosterior(Posterior):
     mean_std: float = 0.0
     summary: Summary = field(default_factory=Summary)
     sigma: Array = field(default_factory=lambda: np.zeros((0, 0)))
-    bu: Array = field(default_factory=lambda: np.zeros(0))
-    b1: Array = field(default_factory=lambda: np.zeros(0))
+    mu: Array = field(default_factory=lambda: np.zeros(0))
+    m1: Array = field(default_factory=lambda: np.zeros(0))
 
     @classmethod
     def prior(
@@ -360,20 +465,24 @@ class SpectralPosterior(Posterior):
         return post, gain
 
     def _condition(self, readings: Readings, gain: bool) -> tuple[SpectralPosterior, Gain | None]:
-        H = self.basis.features(readings.footprint)
         r = effective_noise(readings.noise_var, self.model.nugget, self.noise_floor())
         u = self._residuals(readings)
-        e1 = 1.0 - H @ (self.sigma @ self.b1)
-        eu = None if u is None or not self.summary.has_values else u - H @ (self.sigma @ self.bu)
+        u = u if self.summary.has_values else None
         out: Gain | None = None
         if gain or len(readings) <= self.basis.size // 4:
+            H = self.basis.features(readings.footprint)
+            # a zero mean (the prior's) predicts zero: no pass over H needed
+            e1 = 1.0 - H @ self.m1 if self.m1.any() else np.ones(len(r))
+            eu = None
+            if u is not None:
+                eu = u - H @ self.mu if self.mu.any() else u
             sigma, summary, out = self._woodbury(H, r, eu, e1)
+            m1 = self.m1 + out.K @ e1  # the Kalman steps of the means
+            mu = self.mu + out.K @ eu if eu is not None else self.mu
         else:
-            sigma, summary = self._information(H, r, eu, e1)
-        b1 = self.b1 + H.T @ (1.0 / r)
-        bu = self.bu + H.T @ (u / r) if eu is not None and u is not None else self.bu
+            sigma, summary, mu, m1 = self._information(readings.footprint, r, u)
         check_weight_variances(np.diag(sigma), "spectral solver")
-        return replace(self, summary=summary, sigma=sigma, bu=bu, b1=b1), out
+        return replace(self, summary=summary, sigma=sigma, mu=mu, m1=m1), out
 
     def _woodbury(
         self, H: Array, r: Array, eu: Array | None, e1: Array
@@ -390,40 +499,103 @@ class SpectralPosterior(Posterior):
         return 0.5 * (sigma + sigma.T), summary, Gain(H, K, z1)
 
     def _information(
-        self, H: Array, r: Array, eu: Array | None, e1: Array
-    ) -> tuple[Array, Summary]:
-        """Large batches, in ``M x M`` only: ``P = Sigma^-1 + H' R^-1 H``, ``Sigma' = P^-1``.
+        self, fp: Footprint, r: Array, u: Array | None
+    ) -> tuple[Array, Summary, Array, Array]:
+        """Large batches, in ``M x M`` only: ``P = Sigma^-1 + H' R^-1 H``, ``Sigma' = P^-1``;
+        returns ``Sigma'``, the summary and the weights' means ``m_u``, ``m_1``.
 
         The batch's ``S`` is never formed: ``log|S| = log|R| + log|P| + log|Sigma|`` (matrix
-        determinant lemma) and ``e' S^-1 e = e' R^-1 e - g' P^-1 g`` with ``g = H' R^-1 e``.
-        ``H' R^-1 H`` is one symmetric rank-k update (``dsyrk``, ``k M^2`` flops) and the
-        inverses come from the Cholesky factors (``dpotri``); every product of the update runs
-        in scipy's BLAS, so the hot loop uses one BLAS runtime (see :func:`flop_floor`).
+        determinant lemma), each mean takes the step ``z = P^-1 G' e`` and the quadratic forms
+        ``e' S^-1 e'`` come from :func:`_quads`, where ``G = R^-1/2 H`` and ``e`` are the
+        whitened residuals. The features are built already divided by ``sqrt(r)`` and not
+        yet whitened (``G = G0 D``, ``D`` the basis' scales, applied to ``M``-sized results),
+        so ``H' R^-1 H = D G0' G0 D`` is one symmetric rank-k update (``dsyrk``, ``k M^2``
+        flops) and every vector of the update one pass over ``G0``; the inverses come from
+        the Cholesky factors (:func:`_inverse`). Every product runs in scipy's BLAS, so the
+        hot loop uses one BLAS runtime (see :func:`flop_floor`). A badly conditioned ``P``
+        has its mean level checked (:meth:`_check_level_rounding`).
         """
         m = self.basis.size
+        sr = np.sqrt(r)
+        d = self.basis.scale
+        # [G0 | e]: rows h_i / sqrt(r_i) before whitening (G = G0 D, D = diag(scale), applied
+        # to the M-sized results) and the batch's whitened residuals, so that one rank-k
+        # update gives G0' G0 and G0' e together: one pass over the batch
+        c = 1 if u is None else 2
+        aug = self.basis.features(fp, 1.0 / sr, whiten=False, extra=c)  # (k, M + c)
+        at = aug.T  # (M + c, k), Fortran order: what dsyrk and dgemv read without a copy
+        # whitened residuals R^-1/2 e under the weights' means before the batch: zero means
+        # (the prior's) predict zero, so no pass over the features
+        res = np.column_stack([1.0 / sr] if u is None else [1.0 / sr, u / sr])
+        if self.m1.any() or (u is not None and self.mu.any()):
+            res -= _rows_times(at, d[:, None] * np.column_stack([self.m1, self.mu][:c]))
+        aug[:, m:] = res
+        full = blas.dsyrk(1.0, at, trans=0, lower=1)  # [G0 | e]' [G0 | e], lower triangle
+        prec = np.asfortranarray(full[:m, :m])
+        prec *= self.basis.scale_outer  # G' G = D G0' G0 D
         prior = self.summary.n == 0  # Sigma = I: no factorisation needed
         if prior:
-            prec, old_logdet = np.eye(m, order="F"), 0.0
+            prec[np.diag_indices(m)] += 1.0
+            old_logdet = 0.0
         else:
             old = _cholesky(self.sigma, "posterior covariance")
             old_logdet = 2 * float(np.sum(np.log(np.diag(old))))
-            prec = _inverse(old, "posterior covariance")
-        hs = np.asfortranarray((H / np.sqrt(r)[:, None]).T)  # (M, k), columns h_i / sqrt(r_i)
-        prec = blas.dsyrk(1.0, hs, beta=1.0, c=prec, trans=0, lower=1, overwrite_c=1)
+            prec += _inverse(old, "posterior covariance")
         new = _cholesky(prec, "information matrix", lower_filled=True)
         sigma = _inverse(new, "information matrix")
         logdet = float(np.sum(np.log(r))) + 2 * float(np.sum(np.log(np.diag(new)))) + old_logdet
+        gq = d[:, None] * full[m:, :m].T  # G' e of each residual
+        # the means' Kalman steps: m' = m + P^-1 G' R^-1/2 e
+        z = lapack.dpotrs(new, gq, lower=1)[0]
+        m1 = self.m1 + z[:, 0]
+        mu = self.mu if u is None else self.mu + z[:, 1]
+        chol_old = None if prior else old
+        quad = _quads(at, d, res, z, chol_old)
+        oo = float(quad[0, 0])
+        if u is None:
+            return sigma, self.summary.add(len(r), logdet, None, None, oo), mu, m1
+        summary = self.summary.add(len(r), logdet, float(quad[1, 1]), float(quad[0, 1]), oo)
+        kappa = float(np.max(np.diag(new)) / np.min(np.diag(new))) ** 2
+        if kappa > _CHECK_KAPPA:
+            # G' e again by another kernel: its rounding, amplified by the conditioning, is
+            # what moves the means most; the two evaluations' maps must agree
+            ga = np.column_stack([blas.dgemv(1.0, at, res[:, i])[:m] for i in range(c)])
+            za = lapack.dpotrs(new, d[:, None] * ga, lower=1)[0]
+            alt = _quads(at, d, res, za, chol_old)
+            other = self.summary.add(
+                len(r), logdet, float(alt[1, 1]), float(alt[0, 1]), float(alt[0, 0])
+            )
+            alt_means = (self.mu + za[:, -1], self.m1 + za[:, 0])
+            self._check_rounding(summary, (mu, m1), other, alt_means, kappa)
+        return sigma, summary, mu, m1
 
-        def quad(a: Array, b: Array) -> float:
-            ga = blas.dgemv(1.0, hs, a / np.sqrt(r))
-            gb = ga if b is a else blas.dgemv(1.0, hs, b / np.sqrt(r))
-            pa = lapack.dpotrs(new, gb, lower=1)[0]
-            return float(a @ (b / r) - ga @ pa)
+    def _check_rounding(
+        self,
+        summary: Summary,
+        means: tuple[Array, Array],
+        other: Summary,
+        other_means: tuple[Array, Array],
+        kappa: float,
+    ) -> None:
+        """Refuse a batch whose two evaluations put the mean map further apart anywhere than
+        ``MAP_ROUNDING * (1 + |shift| + sqrt(sill))`` degC.
 
-        oo = quad(e1, e1)
-        if eu is None:
-            return sigma, self.summary.add(len(r), logdet, None, None, oo)
-        return sigma, self.summary.add(len(r), logdet, quad(eu, eu), quad(e1, eu), oo)
+        The map is ``level + h' (m_u - shift m_1)`` with ``|h|^2 = K~(p, p) <= sill``
+        (1 + the kernel error), so ``|shift_a - shift_b| + sqrt(sill) |(m_u - shift m_1)_a -
+        (m_u - shift m_1)_b|`` bounds the two maps' difference at every point."""
+        a = float(mean_shift(np.asarray(summary.u1), summary.oo, self.mean_std))
+        b = float(mean_shift(np.asarray(other.u1), other.oo, self.mean_std))
+        dev = (means[0] - a * means[1]) - (other_means[0] - b * other_means[1])
+        sill = self.model.sill * (1.0 + self.basis.kernel_error)
+        apart = abs(a - b) + math.sqrt(sill) * float(np.linalg.norm(dev))
+        allowed = MAP_ROUNDING * (1.0 + abs(a) + math.sqrt(sill))
+        if not apart <= allowed:
+            raise NumericalError(
+                f"spectral solver: rounding moves the mean map by up to {apart:.1g} degC, more "
+                f"than the {allowed:.1g} degC accepted: two evaluations of the batch differ, "
+                f"its information matrix having a condition number near {kappa:.0e}, as with "
+                f"many near-noiseless readings at one spot; {SPECTRAL_FIX}"
+            )
 
     def covariance(self, a: Footprint, b: Footprint | None = None) -> Array:
         ha = self.basis.features(a)
@@ -437,8 +609,8 @@ class SpectralPosterior(Posterior):
     def _point_terms(self, xy: Array) -> tuple[Array, Array, Array]:
         h = self.basis.point_features(xy)
         return (
-            h @ (self.sigma @ self.bu),
-            h @ (self.sigma @ self.b1),
+            h @ self.mu,
+            h @ self.m1,
             np.einsum("nm,nm->n", h @ self.sigma, h),
         )
 
@@ -447,7 +619,7 @@ class SpectralPosterior(Posterior):
         return ku, k1, self.basis.grid_variance(self.sigma, area.x, area.y)
 
     def _grid_mean_terms(self, area: Area) -> tuple[Array, Array]:
-        coef = self.sigma @ np.column_stack([self.bu, self.b1])  # one pass over Sigma
+        coef = np.column_stack([self.mu, self.m1])
         ku, k1 = self.basis.grid_means(coef, area.x, area.y)
         return ku, k1
 

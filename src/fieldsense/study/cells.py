@@ -257,7 +257,7 @@ def _gains(
     for upto in bounds:
         post, gain = post.condition_with_gain(readings[done:upto])
         gains.append(gain)
-        m1.append(post.sigma @ post.b1)
+        m1.append(post.m1)
         oo.append(post.summary.oo)
         done = int(upto)
     return tuple(gains), np.array(m1), np.array(oo)
