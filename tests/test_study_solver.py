@@ -38,6 +38,7 @@ from fieldsense.study.cells import (
 )
 from fieldsense.study.solver import (
     DENSE_BYTES,
+    cell_bytes,
     check_memory,
     dense_bytes,
     describe_study,
@@ -207,10 +208,12 @@ def test_simulate_announces_the_solver_and_records_it(
 def test_max_memory_counts_the_dense_study_cells(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """``--max-memory`` counts ``auto``'s dense choice: one cell's :func:`dense_bytes` per
-    worker preparing at once; refused in one line, exit 2, before any work."""
+    """``--max-memory`` counts ``auto``'s dense choice: one cell's :func:`cell_bytes` (its
+    dense allocations and its write buffer) per worker preparing at once; refused in one
+    line, exit 2, before any work."""
     cfg = _cfg(model="matern32")
-    each = dense_bytes(cfg)
+    each = cell_bytes(cfg)
+    assert each > dense_bytes(cfg)
     cells = len(cfg.study.static_counts) * len(cfg.study.planners)
     assert cells >= 2
     check_memory(cfg, each, workers=1)  # one cell at a time fits exactly
@@ -224,7 +227,7 @@ def test_max_memory_counts_the_dense_study_cells(
     path = tmp_path / "rough.toml"
     path.write_text('[field]\nmodel = "matern32"\n')
     out = tmp_path / "out"
-    limit = f"{int(1.5 * dense_bytes(load(path)))}"  # the defaults' cells: 0.9 GB each
+    limit = f"{int(1.5 * cell_bytes(load(path)))}"  # the defaults' cells: 0.9 GB each
     argv = ["simulate", str(path), "--out", str(out), "--workers", "2", "--max-memory", limit]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -243,8 +246,8 @@ def test_max_memory_counts_every_sweep_point_as_it_will_run(
     path.write_text('[field]\nmodel = "matern32"\n')
     base = load(path)
     longer = base.with_values(platform={"budget_s": 150.0})
-    assert dense_bytes(longer) > dense_bytes(base)
-    limit = str(int(0.5 * (dense_bytes(base) + dense_bytes(longer))))  # only the base fits
+    assert cell_bytes(longer) > cell_bytes(base)
+    limit = str(int(0.5 * (cell_bytes(base) + cell_bytes(longer))))  # only the base fits
     out = tmp_path / "out"
     argv = ["simulate", str(path), "--out", str(out), "--workers", "1", "--max-memory", limit]
     assert main([*argv, "--sweep", "platform.budget_s=120,150"]) == 2

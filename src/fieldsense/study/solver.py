@@ -90,6 +90,16 @@ def dense_bytes(cfg: Config) -> float:
     return 8.0 * (3 * with_lattice**2 + n * n + 2 * n * cells)
 
 
+def cell_bytes(cfg: Config) -> float:
+    """Bytes a worker holds at most while it prepares one dense cell: :func:`dense_bytes`,
+    plus the page-aligned buffer its file is written through and that the worker keeps for
+    the next cell (``study.prepared``; the kept factor and cross covariance, ``n^2 + n x
+    cells`` doubles)."""
+    _, n = most_readings(cfg)
+    cells = int(area_from_config(cfg).cells.shape[0])
+    return dense_bytes(cfg) + 8.0 * (n * n + n * cells)
+
+
 def takes_dense(cfg: Config, prior: Posterior | None = None) -> bool:
     """Whether the study of ``cfg`` takes the tabulated dense solver (module docstring);
     ``prior``: ``cfg``'s own prior, if already built."""
@@ -101,17 +111,18 @@ def takes_dense(cfg: Config, prior: Posterior | None = None) -> bool:
 def check_memory(cfg: Config, limit: float, workers: int) -> None:
     """Refuse (:class:`~fieldsense.budgets.BudgetError`) a study whose dense cells, one
     prepared on each of ``workers`` processes at a time, would need more than ``limit``
-    bytes (``--max-memory``): the dense choice of ``auto`` counted before any work."""
+    bytes (``--max-memory``): the dense choice of ``auto`` counted before any work, each
+    cell with its write buffer (:func:`cell_bytes`)."""
     if not takes_dense(cfg):
         return
     cells = len(cfg.study.static_counts) * len(cfg.study.planners)
     at_once = max(1, min(workers, cells))
-    need = at_once * dense_bytes(cfg)
+    need = at_once * cell_bytes(cfg)
     if need > limit:
         raise BudgetError(
             f"would need {format_size(need)} for {at_once} dense study "
             f"{'cell' if at_once == 1 else 'cells'} prepared at once, "
-            f"{format_size(dense_bytes(cfg))} each (the study's solver for this kernel under "
+            f"{format_size(cell_bytes(cfg))} each (the study's solver for this kernel under "
             f"[solver] method = 'auto'; limit {format_size(limit)}, --max-memory); lower "
             f"--workers, or set [solver] method = 'local' (nearest-neighbour)"
         )
