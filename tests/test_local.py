@@ -167,6 +167,25 @@ def test_auto_takes_local_for_rough_kernels_and_says_so() -> None:
     assert SolverConfig().neighbours == 256
 
 
+def test_the_neighbours_reach_is_stated_where_it_leaves_correlation_out() -> None:
+    """The reach of each block's m nearest readings among n uniform readings on an area A
+    is, away from the edges, the radius holding m of them: sqrt(m A / (pi n)) (0.255 m for
+    256 of 20,000 on 16 m^2); the note states it, and is left out when every reading is a
+    neighbour or the correlation there is below 5 %."""
+    prior = make_prior(make_model("exponential", 1.0, 0.646), LOWER, UPPER)
+    assert isinstance(prior, LocalPosterior)
+    rng = np.random.default_rng(20)
+    assert prior.reach_note(rng.uniform(0.0, 4.0, (256, 2))) is None  # all neighbours: exact
+    assert prior.reach_note(rng.uniform(0.0, 4.0, (500, 2))) is None  # reach 2 m: rho 0.05
+    note = prior.reach_note(rng.uniform(0.0, 4.0, (20_000, 2)))
+    assert note is not None
+    reach = float(note.split("reach about ")[1].split(" m")[0])
+    assert reach == pytest.approx(math.sqrt(256 * 16.0 / (math.pi * 20_000)), rel=0.1)
+    rho = float(note.split("correlation is still ")[1].split(":")[0])
+    assert rho == pytest.approx(math.exp(-reach / 0.646), abs=0.01)
+    assert "[solver] method = 'dense'" in note
+
+
 def test_within_drops_a_reading_that_looks_far_outside() -> None:
     """One reading at 80 degrees of roll lands far away: dropped and counted."""
     cfg = Config()

@@ -31,6 +31,7 @@ from fieldsense.config import Config, render
 from fieldsense.errors import InputError
 from fieldsense.evaluation.metrics import Calibration, calibration, rmse
 from fieldsense.gp.fusion import condition_in_chunks, dropped_line, extent, observations, within
+from fieldsense.gp.local import LocalPosterior
 from fieldsense.gp.posterior import Estimate
 from fieldsense.gp.prior import area_from_config, describe, prior_from_config
 
@@ -187,6 +188,9 @@ def estimate_from_files(
     prior = prior_from_config(cfg, lower, upper)
     solver = describe(prior)
     announce(solver)  # stated before the work, and in the file
+    reach = prior.reach_note(obs.footprint.centres()) if isinstance(prior, LocalPosterior) else None
+    if reach is not None:
+        announce(reach)  # stated before the work, and in the file
     note = prior.floor_note(cfg.sensor.noise_std)  # stated before the work, and in the file
     if note is not None:
         print(f"fieldsense estimate: {note}", file=sys.stderr)
@@ -203,7 +207,7 @@ def estimate_from_files(
         "readings": str(readings),
         "readings_used": len(obs),
         "solver": type(post).__name__,
-        "solver_description": solver,
+        "solver_description": solver if reach is None else f"{solver}; {reach}",
         "mean_level_degC": est.level,
     }
     calib = None

@@ -68,6 +68,7 @@ from fieldsense.gp.fusion import (
     observations,
     within,
 )
+from fieldsense.gp.local import LocalPosterior
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.prior import area_from_config, describe, prior_from_config
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
@@ -192,6 +193,11 @@ def evaluate_flight(
     post = make(lower, upper)
     if announce is not None:
         announce(describe(post))
+        if isinstance(post, LocalPosterior):  # the reach at the end of the flight
+            centres = Readings.concat([obs_s, obs_m]).footprint.centres()
+            reach = post.reach_note(centres)
+            if reach is not None:
+                announce(reach)
     post = condition_in_chunks(post, obs_s)
     static_std = post.prior_std(area)
     t0 = float(start) if start is not None else float((mobile.t if len(mobile) else static.t)[0])

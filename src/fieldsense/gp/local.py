@@ -555,6 +555,34 @@ class LocalPosterior(Posterior):
         ku, k1, var = (t.reshape(area.shape) for t in terms)
         return ku, k1, var
 
+    def reach_note(self, centres: Array) -> str | None:
+        """How far each block's ``neighbours`` readings reach among readings at ``centres``
+        ``(n, 2)`` (m), and the correlation left there: what lies beyond is what the
+        approximation leaves out (docs/solver.md), so callers print it before the work.
+        ``None`` when every reading is a neighbour (then the maps are exact) or when the
+        correlation at the reach is below 5 % (the practical range: little is left out).
+
+        The reach is the median distance from a reading to its ``neighbours``-th nearest,
+        over up to 200 readings spread through the table (not a bound: blocks lie among the
+        readings or beyond them)."""
+        n, m = len(centres), self.neighbours
+        if n <= m:
+            return None
+        probe = centres[np.linspace(0, n - 1, min(n, 200)).astype(np.intp)]
+        dist, _ = cKDTree(centres).query(probe, k=[m])
+        reach = float(np.median(dist))
+        rho = float(self.model.correlation(np.array([reach / self.model.range]))[0])
+        if rho < 0.05:
+            return None
+        return (
+            f"nearest-neighbour: {n} readings, each block's {m} nearest reach about "
+            f"{reach:.2g} m ({reach / self.model.range:.2g} of the range), where the correlation "
+            f"is still {rho:.2g}: what the readings beyond know is left out, so the std is above "
+            f"the exact one and the mean's error grows with the readings' density (docs/"
+            f"solver.md: 0.16 degC at 20,000 point readings, a reach of 0.4 ranges, under the "
+            f"exponential and Matern 3/2 kernels); [solver] method = 'dense' is exact"
+        )
+
     def describe(self) -> str:
         """One line naming the solver and its accuracy (printed before the work)."""
         return (
