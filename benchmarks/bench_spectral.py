@@ -19,14 +19,14 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from scipy.linalg import blas
+from scipy.linalg import blas, lapack
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.fields import GridSampler
 from fieldsense.gp.prior import area_from_config, make_prior, model_from_config
-from fieldsense.gp.spectral import SpectralPosterior, flop_floor
+from fieldsense.gp.spectral import SpectralPosterior, _triangular_inverse, flop_floor
 from fieldsense.sensing.readings import field_values, observe
 from fieldsense.sensing.sensors import PointSensor
 
@@ -83,6 +83,18 @@ def main() -> None:
         f"{rate / 1e9:.1f} GFLOP/s = {1e3 * flops / rate:.1f} ms; ratio {ratio:.2f} (median "
         f"of the repeats' ratios, {min(ratios):.2f}-{max(ratios):.2f}; target <= 2: "
         f"{'PASS' if ratio <= 2 else 'FAIL'})"
+    )
+    # the update's triangular inverse by halves against one LAPACK dtrtri, same factor
+    low = np.linalg.cholesky(np.cov(rng.standard_normal((m, 2 * m))) + np.eye(m))
+    low = np.asfortranarray(low)
+    halves, whole = [], []
+    for _ in range(args.repeats):
+        halves.append(wall(lambda: _triangular_inverse(low, "test")))
+        whole.append(wall(lambda: lapack.dtrtri(low, lower=1)))
+    th, tw = statistics.median(halves), statistics.median(whole)
+    print(
+        f"triangular inverse, M = {m}: by halves {1e3 * th:.1f} ms, one dtrtri {1e3 * tw:.1f} ms "
+        f"({tw / th:.2f}x; medians of {args.repeats})"
     )
 
 

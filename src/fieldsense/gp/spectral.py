@@ -314,8 +314,9 @@ def _triangular_inverse(low: Array, what: str) -> Array:
 
     By halves, ``[[A, 0], [B, C]]^-1 = [[A^-1, 0], [-C^-1 B A^-1, C^-1]]`` with the two
     products as triangular matrix products (``dtrmm``), down to LAPACK ``dtrtri`` on blocks
-    of at most ``_TRTRI_BLOCK``: 2x faster here than one single-threaded ``dtrtri`` at
-    ``M = 729``, with the same ``M^3 / 3`` flops."""
+    of at most ``_TRTRI_BLOCK``: 1.4x faster here than one single-threaded ``dtrtri`` at
+    ``M = 729`` (``benchmarks/bench_spectral.py`` prints both), as fast at ``M = 1,296``,
+    with the same ``M^3 / 3`` flops."""
     m = low.shape[0]
     if m <= _TRTRI_BLOCK:
         out, info = lapack.dtrtri(low, lower=1)
@@ -513,7 +514,7 @@ class SpectralPosterior(Posterior):
         flops) and every vector of the update one pass over ``G0``; the inverses come from
         the Cholesky factors (:func:`_inverse`). Every product runs in scipy's BLAS, so the
         hot loop uses one BLAS runtime (see :func:`flop_floor`). A badly conditioned ``P``
-        has its mean level checked (:meth:`_check_level_rounding`).
+        has its mean map checked (:meth:`_check_rounding`).
         """
         m = self.basis.size
         sr = np.sqrt(r)

@@ -85,9 +85,7 @@ def dense_bytes(cfg: Config) -> float:
     copy made when one grows (``3 n_S^2`` doubles, ``n_S`` with the lattice), the factor
     and the whitened cross covariance kept for the runs (``n^2 + n x cells``), and the
     latter's product with a batch of runs."""
-    with_lattice, n = most_readings(cfg)
-    cells = int(area_from_config(cfg).cells.shape[0])
-    return 8.0 * (3 * with_lattice**2 + n * n + 2 * n * cells)
+    return _dense_sizes(cfg)[0]
 
 
 def cell_bytes(cfg: Config) -> float:
@@ -95,9 +93,16 @@ def cell_bytes(cfg: Config) -> float:
     plus the page-aligned buffer its file is written through and that the worker keeps for
     the next cell (``study.prepared``; the kept factor and cross covariance, ``n^2 + n x
     cells`` doubles)."""
-    _, n = most_readings(cfg)
+    allocations, kept = _dense_sizes(cfg)
+    return allocations + kept
+
+
+def _dense_sizes(cfg: Config) -> tuple[float, float]:
+    """:func:`dense_bytes`, and the bytes of what a dense cell keeps (its file's size)."""
+    with_lattice, n = most_readings(cfg)
     cells = int(area_from_config(cfg).cells.shape[0])
-    return dense_bytes(cfg) + 8.0 * (n * n + n * cells)
+    kept = 8.0 * (n * n + n * cells)
+    return 8.0 * (3 * with_lattice**2 + n * cells) + kept, kept
 
 
 def takes_dense(cfg: Config, prior: Posterior | None = None) -> bool:
@@ -117,12 +122,13 @@ def check_memory(cfg: Config, limit: float, workers: int) -> None:
         return
     cells = len(cfg.study.static_counts) * len(cfg.study.planners)
     at_once = max(1, min(workers, cells))
-    need = at_once * cell_bytes(cfg)
+    each = cell_bytes(cfg)
+    need = at_once * each
     if need > limit:
         raise BudgetError(
             f"would need {format_size(need)} for {at_once} dense study "
             f"{'cell' if at_once == 1 else 'cells'} prepared at once, "
-            f"{format_size(cell_bytes(cfg))} each (the study's solver for this kernel under "
+            f"{format_size(each)} each (the study's solver for this kernel under "
             f"[solver] method = 'auto'; limit {format_size(limit)}, --max-memory); lower "
             f"--workers, or set [solver] method = 'local' (nearest-neighbour)"
         )
