@@ -22,6 +22,7 @@ import numpy as np
 from scipy.linalg import blas, lapack
 from threadpoolctl import threadpool_info, threadpool_limits
 
+from fieldsense._typing import Array
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.fields import GridSampler
@@ -85,8 +86,8 @@ def main() -> None:
         f"{'PASS' if ratio <= 2 else 'FAIL'})"
     )
     # the update's triangular inverse by halves against one LAPACK dtrtri, same factor
-    low = np.linalg.cholesky(np.cov(rng.standard_normal((m, 2 * m))) + np.eye(m))
-    low = np.asfortranarray(low)
+    spd = np.cov(rng.standard_normal((m, 2 * m))) + np.eye(m)
+    low: Array = np.asfortranarray(np.linalg.cholesky(spd), dtype=np.float64)
     halves, whole = [], []
     for _ in range(args.repeats):
         halves.append(wall(lambda: _triangular_inverse(low, "test")))
