@@ -71,6 +71,28 @@ def test_exact_when_every_reading_is_a_neighbour(name: str, mean_std: float) -> 
     )
 
 
+@pytest.mark.parametrize("mean_std", [0.0, math.inf])
+def test_exact_up_to_twice_the_neighbours(mean_std: float) -> None:
+    """Between ``neighbours`` and ``2 x neighbours`` readings every cell is still conditioned
+    on every reading (one factor for all), in one batch or along a stream of them: maps and
+    level equal the dense oracle's to 1e-9; one reading more and the blocks take over, their
+    std above the exact one somewhere (a subset of the readings: the theorem below)."""
+    model, obs = _points("exponential", 97, 3)
+    local = LocalPosterior.prior(model, LOWER, UPPER, neighbours=48, mean=0.3, mean_std=mean_std)
+    assert local.exact_up_to == 96
+    for post in (local.condition(obs[:96]), local.condition(obs[:50]).condition(obs[50:96])):
+        want = DensePosterior(model, 0.3, mean_std).condition(obs[:96]).predict(AREA)
+        got = post.predict(AREA)
+        assert np.max(np.abs(got.mean - want.mean)) < 1e-9
+        assert np.max(np.abs(got.std - want.std)) < 1e-9
+        assert got.level == pytest.approx(want.level, abs=1e-9)
+    over = local.condition(obs).predict(AREA)
+    exact = DensePosterior(model, 0.3, mean_std).condition(obs).predict(AREA)
+    assert np.max(over.std - exact.std) > 1e-6
+    if mean_std == 0.0:  # the theorem is for the known mean
+        assert np.min(over.std - exact.std) > -1e-9
+
+
 def test_exact_footprints_when_tables_are_off() -> None:
     """Infrared readings, tables' tolerance below any table's error: every footprint pair
     is summed node by node (gp.tables) and the solver equals the dense oracle."""
@@ -175,8 +197,12 @@ def test_the_neighbours_reach_is_stated_where_it_leaves_correlation_out() -> Non
     prior = make_prior(make_model("exponential", 1.0, 0.646), LOWER, UPPER)
     assert isinstance(prior, LocalPosterior)
     rng = np.random.default_rng(20)
-    assert prior.reach_note(rng.uniform(0.0, 4.0, (256, 2))) is None  # all neighbours: exact
-    assert prior.reach_note(rng.uniform(0.0, 4.0, (500, 2))) is None  # reach 2 m: rho 0.05
+    assert isinstance(prior, LocalPosterior) and prior.exact_up_to == 512
+    assert prior.reach_note(rng.uniform(0.0, 4.0, (512, 2))) is None  # all conditioned: exact
+    assert prior.reach_note(rng.uniform(0.0, 4.0, (600, 2))) is not None  # reach 1.5 m: rho 0.1
+    short = make_prior(make_model("exponential", 1.0, 0.3), LOWER, UPPER)
+    assert isinstance(short, LocalPosterior)
+    assert short.reach_note(rng.uniform(0.0, 4.0, (600, 2))) is None  # rho exp(-5): below 5 %
     note = prior.reach_note(rng.uniform(0.0, 4.0, (20_000, 2)))
     assert note is not None
     reach = float(note.split("reach about ")[1].split(" m")[0])

@@ -22,11 +22,12 @@ What this gives up, and what it keeps (see ``docs/solver.md``):
   exact one (conditioning on more readings cannot raise a Gaussian variance), up to the
   tables' measured error; the mean differs from the exact mean by a quantity whose prior
   variance is exactly the difference of the two variances (law of total variance);
-* with ``n <= m`` readings every block sees all of them and the solver is exact;
+* with ``n <= 2 m`` readings (:data:`EXACT_FACTOR`) every target is conditioned on all of
+  them, one factor for all, and the solver is exact;
 * the sufficient scalars (:class:`~fieldsense.gp.posterior.Summary`, hence the mean level
   under any ``mean_std`` prior and the log likelihood) follow Vecchia's approximation
-  (Vecchia 1988): each reading is conditioned on its ``VECCHIA`` nearest earlier readings,
-  a proper joint density.
+  (Vecchia 1988) beyond ``2 m`` readings: each reading is conditioned on its ``VECCHIA``
+  nearest earlier readings, a proper joint density.
 
 The numerical checks of :mod:`fieldsense.gp.numerics` apply where their identities hold:
 each block's Cholesky pivots are at least half the readings' noise variances, and each
@@ -71,6 +72,9 @@ from fieldsense.sensing.sensors import Footprint
 Index = NDArray[np.int64]
 NEIGHBOURS = 256
 VECCHIA = 32
+EXACT_FACTOR = 2
+"""With at most this many times ``neighbours`` readings the solver conditions every target on
+every reading (:attr:`LocalPosterior.exact_up_to`)."""
 TABLE_TOL = 3e-3  # covariance tables' error, relative to the sill (see gp.tables)
 _VECCHIA_CHUNK = 1024  # readings per Vecchia batch (memory: chunk^2 doubles)
 _BLOCK_POINTS = 1024  # most targets per solve (memory: targets x m doubles, cache-sized)
@@ -147,6 +151,16 @@ class LocalPosterior(Posterior):
         d_max = float(np.linalg.norm(np.asarray(upper, float) - np.asarray(lower, float)))
         return cls(model, Tables(model, 1.05 * d_max + 1e-9, tol), neighbours, mean, mean_std)
 
+    @property
+    def exact_up_to(self) -> int:
+        """Up to this many readings (:data:`EXACT_FACTOR` times ``neighbours``) every reading
+        conditions every target, one factor for all: the solver is then exact. One factor of
+        ``n`` readings costs ``n^3 / 3 + cells n^2`` flops, the blocks ``m^3 / 3`` each plus
+        ``cells m^2``; at ``n = 2 m`` the first is at most about twice the second, and it
+        saves the blocks' own overhead (at 500 point readings on the 80 x 80 grid, one
+        factor and the maps take 0.12 s, the 100 blocks of 256 readings 0.25 s)."""
+        return EXACT_FACTOR * self.neighbours
+
     def noise_floor(self) -> float:
         """:data:`LOCAL_FLOOR` times the tables' tolerance times the sill (at least the dense
         floor)."""
@@ -176,7 +190,7 @@ class LocalPosterior(Posterior):
         store = self.store.extended(self.parts, readings, shapes)
         if len(self.tables.shapes) > known:  # a shape counted over batches got its table
             store.reclassify(self.tables)
-        if self.count <= self.neighbours:  # exact summary so far (or none): start afresh
+        if self.count <= self.exact_up_to:  # exact summary so far (or none): start afresh
             pending = (0, Summary())
         elif "summary" in self.__dict__:  # computed here: extend it
             pending = (self.count, self.summary)
@@ -190,7 +204,7 @@ class LocalPosterior(Posterior):
 
     @cached_property
     def summary(self) -> Summary:  # type: ignore[override]
-        """The sufficient scalars (exact up to :data:`NEIGHBOURS` readings, else Vecchia's),
+        """The sufficient scalars (exact up to :attr:`exact_up_to` readings, else Vecchia's),
         computed when first needed: a map with a known mean does not need them."""
         return self._with_summary(*self.pending)
 
@@ -230,10 +244,10 @@ class LocalPosterior(Posterior):
 
     def _with_summary(self, start: int, summary: Summary) -> Summary:
         """``summary`` (of readings ``:start``) extended by readings ``start:``, in batches
-        (the exact summary up to :data:`NEIGHBOURS` readings)."""
+        (the exact summary up to :attr:`exact_up_to` readings)."""
         obs, r, u = self._all
         n = len(obs)
-        if n <= self.neighbours:
+        if n <= self.exact_up_to:
             idx = np.arange(n)
             c = self._cov(obs, idx[:, None], obs, idx[None, :])
             c[np.diag_indices_from(c)] += r
@@ -301,10 +315,10 @@ class LocalPosterior(Posterior):
         obs, r, u = self._all
         if not self.has_values:
             u = None
-        m = min(self.neighbours, n)
+        m = n if n <= self.exact_up_to else self.neighbours
         cache = self.cache if grid is not None else None
         if m == n:  # every reading conditions every target
-            cap = self.neighbours + 32
+            cap = self.exact_up_to + 32
             if cache is None or 16 * cap * (len(t) + 2 + cap) > _CACHE_BYTES:
                 out = self._solve(obs, r, u, np.arange(n), t, prior_var)
             else:
@@ -473,7 +487,7 @@ class LocalPosterior(Posterior):
     def _whole(
         self, cache: MapCache, layout: tuple[object, ...], t: _Set, prior_var: Array, cap: int
     ) -> Array:
-        """The terms at every target given every reading (at most ``neighbours`` of them):
+        """The terms at every target given every reading (at most :attr:`exact_up_to`):
         one :class:`Block` of all targets, kept along the lineage and grown by the readings
         since the last map (room for ``cap`` readings)."""
         n = len(self)
@@ -559,14 +573,15 @@ class LocalPosterior(Posterior):
         """How far each block's ``neighbours`` readings reach among readings at ``centres``
         ``(n, 2)`` (m), and the correlation left there: what lies beyond is what the
         approximation leaves out (docs/solver.md), so callers print it before the work.
-        ``None`` when every reading is a neighbour (then the maps are exact) or when the
+        ``None`` when every reading conditions every cell (at most :attr:`exact_up_to`
+        readings: the maps are exact) or when the
         correlation at the reach is below 5 % (the practical range: little is left out).
 
         The reach is the median distance from a reading to its ``neighbours``-th nearest,
         over up to 200 readings spread through the table (not a bound: blocks lie among the
         readings or beyond them)."""
         n, m = len(centres), self.neighbours
-        if n <= m:
+        if n <= self.exact_up_to:
             return None
         probe = centres[np.linspace(0, n - 1, min(n, 200)).astype(np.intp)]
         dist, _ = cKDTree(centres).query(probe, k=[m])
@@ -587,7 +602,8 @@ class LocalPosterior(Posterior):
         """One line naming the solver and its accuracy (printed before the work)."""
         return (
             f"solver: nearest-neighbour ({self.model.name}), each block of cells conditioned on "
-            f"its {self.neighbours} nearest readings; std never below the exact one, "
+            f"its {self.neighbours} nearest readings (on every reading, exact, up to "
+            f"{self.exact_up_to}); std never below the exact one, "
             f"covariance tables within {self.tables.tol:g} of the sill (docs/solver.md)"
         )
 
