@@ -197,7 +197,7 @@ def test_the_neighbours_reach_is_stated_where_it_leaves_correlation_out() -> Non
     prior = make_prior(make_model("exponential", 1.0, 0.646), LOWER, UPPER)
     assert isinstance(prior, LocalPosterior)
     rng = np.random.default_rng(20)
-    assert isinstance(prior, LocalPosterior) and prior.exact_up_to == 512
+    assert prior.exact_up_to == 512
     assert prior.reach_note(rng.uniform(0.0, 4.0, (512, 2))) is None  # all conditioned: exact
     assert prior.reach_note(rng.uniform(0.0, 4.0, (600, 2))) is not None  # reach 1.5 m: rho 0.1
     short = make_prior(make_model("exponential", 1.0, 0.3), LOWER, UPPER)
