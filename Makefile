@@ -41,6 +41,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_spectral.py
 	$(BIN)/python benchmarks/bench_outdoor.py
 	$(BIN)/python benchmarks/bench_scoring_rough.py
+	$(BIN)/python benchmarks/bench_neighbours.py
 
 # benchmarks/peers.py in its own venv (TensorFlow, GPflow, GPy, Pyomo): not part of `make test`.
 PEERS := .venv-peers

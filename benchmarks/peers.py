@@ -84,11 +84,15 @@ def child(tool: str, kernel: str, n: int, out: Path) -> Result:
         return {**peers_place.run(tool, out), "blas": blas}
     peers_estimate.check_conventions(tool, kernel)
     peers_estimate.run(tool, kernel, 50)  # warm-up: imports and one-off set-up are not timed
+    before = resource.getrusage(resource.RUSAGE_SELF)
     t = time.perf_counter()
     mean, std, note = peers_estimate.run(tool, kernel, n)
     wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_SELF)
     np.save(out, np.stack([mean, std]))
-    return {"time": wall, "note": note, "blas": blas}
+    # the system part of the time (first touches of fresh memory) and its page faults
+    sys_s, faults = after.ru_stime - before.ru_stime, after.ru_minflt - before.ru_minflt
+    return {"time": wall, "sys_s": sys_s, "faults": faults, "note": note, "blas": blas}
 
 
 def child_main(tool: str, kernel: str, n: int, out: Path) -> None:
@@ -170,7 +174,10 @@ def _slow(prev: list[Result], args: argparse.Namespace) -> bool:
 def _brief(res: Result) -> str:
     if "error" in res:
         return str(res["error"])
-    return f"{res['time']:.3f} s, {res['rss_gb']:.2f} GB, load {res['load']:.1f}"
+    line = f"{res['time']:.3f} s, {res['rss_gb']:.2f} GB, load {res['load']:.1f}"
+    if "sys_s" in res:
+        line += f" (system {res['sys_s']:.2f} s, {res['faults']} page faults)"
+    return line
 
 
 def _summarise(
@@ -200,6 +207,8 @@ def _summarise(
                 note=ok[0]["note"],
                 blas=ok[0]["blas"],
             )
+            if all("sys_s" in r for r in ok):
+                row["sys_s"] = [min(r["sys_s"] for r in ok), max(r["sys_s"] for r in ok)]
             maps = _load(work / f"{tool}-{kernel}-{n}.npy")
             if exact is not None and maps is not None:
                 row["dmean"] = float(np.max(np.abs(maps[0] - exact[0])))
@@ -291,7 +300,7 @@ def salvage(log: Path, work: Path, args: argparse.Namespace) -> Result:
     kernel over the area (it does not depend on N); the other tools' notes are fixed."""
     text = log.read_text().splitlines()
     line = re.compile(r"^  (\w+) N=(\d+) (\S+): (.*)$")
-    timed = re.compile(r"^([\d.]+) s, ([\d.]+) GB, load ([\d.]+)$")
+    timed = re.compile(r"^([\d.]+) s, ([\d.]+) GB, load ([\d.]+)(?: \(system .*\))?$")
     runs: dict[tuple[str, int], dict[str, list[Result]]] = {}
     capped_at: dict[str, int] = {}
     for raw in text:

@@ -159,13 +159,18 @@ class Block:
     ) -> Block:
         """From the covariance ``c`` of readings ``idx`` (noise included) and ``kx`` with the
         cells; ``r`` their noise variances (pivots' floor), ``u`` residuals; room for ``cap``
-        readings (default half as many again)."""
+        readings (at least ``s``; default half as many again: a block grows past it by
+        reallocating)."""
         s, cells = len(idx), kx.shape[1]
-        cap = max(cap or 0, s + max(16, s // 2))
+        cap = max(cap, s) if cap is not None else s + max(16, s // 2)
         cc, k, wz = np.empty((cap, cap)), np.empty((cap, cells)), np.empty((cap, cells + 2))
         l11 = _cholesky(c, r, what)
         cc[:s, :s], k[:s] = c, kx
-        wz[:s] = _solve_lower(l11, _rhs(kx, u))
+        wz[:s, :cells], wz[:s, cells] = kx, 1.0  # [kx, 1, u] solved in place (no copies)
+        wz[:s, cells + 1] = np.nan if u is None else u
+        out = blas.dtrsm(1.0, l11.T, wz[:s].T, side=1, lower=0, overwrite_b=1)
+        if not np.shares_memory(out, wz):  # f2py copied instead of solving in place
+            wz[:s] = out.T
         blk = cls(idx, cc, l11, np.empty((cap - s, cap)), k, wz, np.empty((3, cells)), top, s)
         blk.terms[2] = prior_var
         blk._add_terms(0, s)

@@ -157,8 +157,9 @@ class LocalPosterior(Posterior):
         conditions every target, one factor for all: the solver is then exact. One factor of
         ``n`` readings costs ``n^3 / 3 + cells n^2`` flops, the blocks ``m^3 / 3`` each plus
         ``cells m^2``; at ``n = 2 m`` the first is at most about twice the second, and it
-        saves the blocks' own overhead (at 500 point readings on the 80 x 80 grid, one
-        factor and the maps take 0.12 s, the 100 blocks of 256 readings 0.25 s)."""
+        saves the blocks' own overhead (500 point readings on the 80 x 80 grid: 0.12-0.14 s
+        with 256 neighbours, one factor, against 0.20-0.23 s in blocks with 249;
+        ``benchmarks/bench_neighbours.py --sizes 500 --neighbours 249,256``)."""
         return EXACT_FACTOR * self.neighbours
 
     def noise_floor(self) -> float:
@@ -318,7 +319,7 @@ class LocalPosterior(Posterior):
         m = n if n <= self.exact_up_to else self.neighbours
         cache = self.cache if grid is not None else None
         if m == n:  # every reading conditions every target
-            cap = self.exact_up_to + 32
+            cap = self.exact_up_to  # the lineage's one factor never holds more readings
             if cache is None or 16 * cap * (len(t) + 2 + cap) > _CACHE_BYTES:
                 out = self._solve(obs, r, u, np.arange(n), t, prior_var)
             else:
