@@ -3,6 +3,7 @@ stop that leaves no half-written file, and workers that end with the right statu
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -54,3 +55,26 @@ def test_workers_end_with_status_0_after_their_jobs(tmp_path: Path) -> None:
     assert [f.result(timeout=0) for f in futures] == [k * k for k in range(6)]
     assert procs
     assert all(p.exitcode == 0 for p in procs)
+
+
+@pytest.mark.parametrize("delay", [0.2, 0.3, 0.4, 0.6])
+def test_a_worker_stopped_while_sending_a_result_does_not_hang_the_pool(
+    tmp_path: Path, delay: float
+) -> None:
+    """A stop (leaving the pool on an exception) that reaches a worker while it sends a
+    400 MB result: the worker finishes sending, then ends with 128 + SIGTERM, and leaving
+    the pool returns. Before, the stop's exception cut the result in half, the executor sent
+    another result after the half, and the pool's result reader waited for ever (with the
+    previous code these delays hung on this machine from 0.3 s on). Each case runs in a
+    process of its own, under a time cap."""
+    tests = str(Path(__file__).resolve().parent)
+    code = (
+        f"import sys; sys.path.insert(0, {tests!r}); import pool_jobs; from pathlib import Path; "
+        f"print(pool_jobs.stop_while_sending(Path({str(tmp_path / 'started')!r}), {delay}, "
+        "400_000_000))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[143]"

@@ -6,7 +6,9 @@ process-local), so the workers start once and the figures are drawn side by side
 the study's process writes ``results.nc``. Ctrl-C is the study's process to handle: the
 workers ignore it, and are stopped (``SIGTERM``) when the study gives up; a worker stopped
 in a job unwinds it first (:class:`Stopped`), so a file it was writing atomically (a cell's
-preparation, a figure) is removed and an interrupted study leaves only complete files.
+preparation, a figure) is removed and an interrupted study leaves only complete files; a
+worker stopped between jobs (perhaps sending a result) ends before its next job or at the
+pool's shutdown, so no result is cut in half.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ R = TypeVar("R")
 
 class Stopped(SystemExit):
     """Raised in a worker by ``SIGTERM``: its job unwinds (a file being written atomically
-    is removed), then the process ends; between jobs it ends the process quietly."""
+    is removed), then the process ends; between jobs it is not raised (see :func:`_terminated`)."""
 
 
 def cores() -> int:
@@ -118,11 +120,17 @@ def _imported(modules: tuple[str, ...]) -> None:
 
 
 def _job(fn: Callable[..., R], *args: Any) -> R:
-    """A job in a worker; stopped, the worker ends once the job has unwound."""
+    """A job in a worker; stopped, the worker ends once the job has unwound (stopped
+    between jobs, it ends here, before starting another)."""
+    if _STATUS[0]:
+        os._exit(_STATUS[0])
+    _IN_JOB[0] = True
     try:
         return fn(*args)
     except Stopped:
         os._exit(128 + signal.SIGTERM)
+    finally:
+        _IN_JOB[0] = False
 
 
 def _worker_start() -> None:
@@ -139,11 +147,19 @@ def _worker_start() -> None:
 
 _STATUS = [0]
 """The exit status of this worker: 0, or ``128 + SIGTERM`` once stopped."""
+_IN_JOB = [False]
+"""Whether this worker is inside a job's function (where a stop may unwind it)."""
 
 
 def _terminated(signum: int, frame: FrameType | None) -> None:
+    """``SIGTERM``: inside a job, unwind it (:class:`Stopped`). Outside one the worker may be
+    sending a result: an exception there would leave half a message in the pipe, which the
+    pool's result reader then waits on for ever (the executor catches it and sends another
+    result after the half), so the worker ends at the next job or at the pool's shutdown
+    instead, with the same status."""
     _STATUS[0] = 128 + signum
-    raise Stopped(_STATUS[0])
+    if _IN_JOB[0]:
+        raise Stopped(_STATUS[0])
 
 
 def _quick_exit() -> None:
