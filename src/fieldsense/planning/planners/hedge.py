@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 from fieldsense._typing import Array, Progress
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.spectral import SpectralPosterior
-from fieldsense.planning.planners.base import Plan, Problem
+from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
@@ -320,7 +320,7 @@ def splice(
     left over the bounding box of the scored cells (``mask``) whose variance under ``post``
     exceeds ``f`` times the prior's largest over them; ``None`` when no cell does or the
     budget left flies no line."""
-    area, p = problem.area, problem.platform
+    area = problem.area
     hot = mask
     if f > 0:
         var = post.prior_std(area) ** 2
@@ -334,15 +334,35 @@ def splice(
         (float(area.x[ix.min()] - half), float(area.y[iy.min()] - half)),
         (float(area.x[ix.max()] + half), float(area.y[iy.max()] + half)),
     )
+    return continuation(problem, base, s, post, GridPlanner(), min_waypoints=3, region=box)
+
+
+def continuation(
+    problem: Problem,
+    base: Plan,
+    s: float,
+    post: Posterior,
+    planner: Planner,
+    min_waypoints: int = 2,
+    region: tuple[tuple[float, float], tuple[float, float]] | None = None,
+) -> Plan | None:
+    """``base`` up to ``s`` (s), then ``planner``'s plan from where ``base`` is at ``s``, with
+    the budget left and ``post`` (the posterior at ``s``) as its prior, scored over
+    ``region`` (``None``: the problem's own); ``None`` when that plan has fewer than
+    ``min_waypoints`` waypoints."""
+    p = problem.platform
     here = base.positions(np.array([s]))[0]
     rest = replace(p, start=(float(here[0]), float(here[1])), budget_s=p.budget_s - s)
-    cover = GridPlanner().plan(replace(problem, prior=post, platform=rest, score_region=box))
-    if len(cover.t) < 3:
+    sub = replace(problem, prior=post, platform=rest)
+    if region is not None:
+        sub = replace(sub, score_region=region)
+    cont = planner.plan(sub)
+    if len(cont.t) < min_waypoints:
         return None
     keep = base.t < s - 1e-9
-    t = np.concatenate([base.t[keep], [s], s + cover.t[1:]])
-    path = np.vstack([base.path[keep], here[None, :], cover.path[1:]])
-    gains = np.concatenate([base.gains[: int(keep.sum())], np.full(len(cover.t) - 1, np.nan)])
+    t = np.concatenate([base.t[keep], [s], s + cont.t[1:]])
+    path = np.vstack([base.path[keep], here[None, :], cont.path[1:]])
+    gains = np.concatenate([base.gains[: int(keep.sum())], np.full(len(cont.t) - 1, np.nan)])
     return drop_still_legs(Plan(t, path, gains, base.planner))
 
 

@@ -1,0 +1,113 @@
+"""How close a planner that switches rivals mid-flight comes to the rivals' best at every time.
+
+Run: ``.venv/bin/python benchmarks/hedge_switches.py [--static 10,20] [--every 5]``.
+
+On the defaults with ``--static`` nodes placed by MI (as the study places them), the horizon
+planner's candidates are planned (``HedgePlanner.candidates``): their expected RMSE curves are
+printed every 5 s, with the score of the flown one (``max_t e(t) / best_rival(t)``, where
+the rivals are greedy MI, entropy and the grid). Then every switch of one of greedy MI,
+entropy and receding-horizon MI (H = 4) to another of them, every ``--every`` s from 20 to
+100 s (``hedge.continuation``: the second planned from the first's posterior and position
+at the switch, with the budget left), is scored on every 8th reading (noise divided by 8,
+as the planner screens its splices), and the 8 best exactly. README's horizon section
+quotes the figures. Expected curves, no Monte Carlo; BLAS on one thread; minutes a count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    p.add_argument("--static", default="10,20", help="static node counts, comma-separated")
+    p.add_argument("--every", type=float, default=5.0, help="switch spacing (s)")
+    args = p.parse_args(argv)
+
+    from threadpoolctl import threadpool_limits
+
+    from fieldsense.config import Config
+    from fieldsense.gp.prior import prior_from_config
+    from fieldsense.planning.mission import place_static, problem, static_readings
+    from fieldsense.planning.planners.greedy import GreedyPlanner
+    from fieldsense.planning.planners.hedge import (
+        Expected,
+        HedgePlanner,
+        _Recorder,
+        continuation,
+        decision_times,
+        drop_still_legs,
+        worst_ratio,
+    )
+    from fieldsense.planning.planners.horizon import HorizonPlanner
+
+    threadpool_limits(1)
+    planners: dict[str, GreedyPlanner | HorizonPlanner] = {
+        "greedy MI": GreedyPlanner("mi"),
+        "entropy": GreedyPlanner("entropy"),
+        "receding MI": HorizonPlanner(4),
+    }
+    cfg = Config()
+    for static in (int(v) for v in args.static.split(",")):
+        tic = time.perf_counter()
+        prior = prior_from_config(cfg)
+        if static:
+            prior = prior.condition(static_readings(cfg, place_static(cfg, static).poses))
+        pr = problem(cfg, prior)
+        expected = Expected(pr)
+        times = decision_times(pr.platform.budget_s, pr.platform.decision_period_s)
+        candidates = HedgePlanner(threads=1).candidates(pr)
+        rivals = [c for c in candidates if c.label in ("mi", "entropy", "grid")]
+        best = np.min([c.curve for c in rivals], axis=0)
+        print(
+            f"{static} static nodes: flown {candidates[0].label!r}, score {candidates[0].score:.3f}"
+        )
+        for c in rivals:
+            ratio = c.curve[1:] / best[1:]
+            worst_at = times[1 + int(np.argmax(ratio))]
+            print(f"  rival {c.label}: score {c.score:.3f}, worst at {worst_at:g} s")
+        shown = [*rivals, candidates[0]]
+        print("  t (s) " + "".join(f"{c.label[:22]:>24}" for c in shown))
+        for t in range(5, int(times[-1]) + 1, 5):
+            k = int(np.searchsorted(times, t - 1e-9))
+            print(f"  {t:5d} " + "".join(f"{c.curve[k]:24.3f}" for c in shown))
+        switches = tuple(
+            float(t)
+            for t in times[1:-1]
+            if 20 <= t <= 100 and abs(t / args.every - round(t / args.every)) < 1e-9
+        )
+        found = []
+        for bname, first in planners.items():
+            rec = _Recorder(expected, switches, [expected.rmse(pr.prior)])
+            base = drop_still_legs(first.plan(pr, visit=rec))
+            curve0 = np.array(rec.curve)
+            for s, post in rec.states.items():
+                k = int(np.searchsorted(times, s + 1e-9))
+                for cname, other in planners.items():
+                    if cname == bname:
+                        continue
+                    plan = continuation(pr, base, s, post, other)
+                    if plan is None:
+                        continue
+                    curve = np.concatenate(
+                        [curve0[:k], expected.curve(plan, times[k:], post, s, 8)]
+                    )
+                    found.append((worst_ratio(curve, best), bname, s, cname, plan, post, curve0, k))
+        found.sort(key=lambda f: f[0])
+        print(f"  {len(found)} switches; the 8 best, evaluated exactly:")
+        for screened, bname, s, cname, plan, post, curve0, k in found[:8]:
+            curve = np.concatenate([curve0[:k], expected.curve(plan, times[k:], post, s)])
+            ratio = curve[1:] / best[1:]
+            print(
+                f"    {bname} to {s:g} s, then {cname}: score {worst_ratio(curve, best):.3f} "
+                f"(screened {screened:.3f}), worst at {times[1 + int(np.argmax(ratio))]:g} s, "
+                f"ends at {curve[-1]:.3f} degC (best rival {best[-1]:.3f})"
+            )
+        print(f"  ({time.perf_counter() - tic:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
