@@ -5,8 +5,10 @@ Run: ``.venv/bin/python benchmarks/bench_horizon.py [--repeats N] [--threads N]
 (31 Hz, 16 candidates, the default arena and MI lattice) after ``C`` static nodes placed by
 greedy MI, and prints the median wall time (and CPU time) of ``N`` plans per planner (after
 one warm-up plan of the grid): the grid, greedy entropy, greedy MI, receding-horizon MI with
-``H`` (when ``H > 1``) and the horizon planner, which plans all of these and its splices,
-with each of the thread counts ``T`` (default: 1 and its default, one per core up to four).
+``H`` (when ``H > 1``) and the horizon planner, which plans all of these, its splices and
+its relays, with each of the thread counts ``T`` (default: 1 and its default, one per core
+up to four), and in its default threads with each relay count ``R`` other than the
+configured one (``--relays R[,R...]``, default 0: what the relays cost).
 BLAS threads are pinned and printed, and the machine's load average before and after. The
 issue asks for a 120 s flight planned "in seconds"; the figure says whether it is.
 """
@@ -62,6 +64,12 @@ def main() -> None:
         default=None,
         help="the horizon planner's thread counts, comma-separated (default: 1 and its own)",
     )
+    parser.add_argument(
+        "--relays",
+        default=None,
+        help="the horizon planner's relay counts, comma-separated (default: 0 and [planner] "
+        "relays, in its own threads)",
+    )
     args = parser.parse_args()
     from threadpoolctl import threadpool_info, threadpool_limits
 
@@ -82,6 +90,11 @@ def main() -> None:
         counts = [1, own] if args.planner_threads is None else _ints(args.planner_threads)
         for n in dict.fromkeys(counts):
             planners.append((f"horizon (H = {depth}, {n} threads)", HedgePlanner(depth, n)))
+        relays = [0] if args.relays is None else _ints(args.relays)
+        for r in dict.fromkeys(relays):
+            if r != prob.planner.relays:
+                label = f"horizon (H = {depth}, {own} threads, {r} relays)"
+                planners.append((label, HedgePlanner(depth, own, relays=r)))
         make_planner("grid").plan(prob)  # warm-up
         for name, planner in planners:
             med, times, cpu = median_time(partial(planner.plan, prob), args.repeats)

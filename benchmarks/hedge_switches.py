@@ -1,6 +1,7 @@
 """How close a planner that switches rivals mid-flight comes to the rivals' best at every time.
 
-Run: ``.venv/bin/python benchmarks/hedge_switches.py [--static 10,20] [--every 5]``.
+Run: ``.venv/bin/python benchmarks/hedge_switches.py [--static 10,20] [--every 5]
+[--relays]``.
 
 On the defaults with ``--static`` nodes placed by MI (as the study places them), the horizon
 planner's candidates are planned (``HedgePlanner.candidates``): their expected RMSE curves are
@@ -11,11 +12,17 @@ entropy and receding-horizon MI (H = 4) to another of them, every ``--every`` s 
 at the switch, with the budget left), is scored on every 8th reading (noise divided by 8,
 as the planner screens its splices), and the 8 best exactly. README's horizon section
 quotes the figures. Expected curves, no Monte Carlo; BLAS on one thread; minutes a count.
+
+With ``--relays``, the relays of the horizon planner (greedy MI to a switch, entropy for a
+leg, then receding MI; ``hedge.RELAYS``) are swept instead: every switch from 25 to 60 s
+and every leg of 0, 5, 10, 15 and 20 s, each planned whole (never abandoned) and scored
+exactly; the 8 best are printed, and where ``hedge.RELAYS``' own relays rank.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -25,6 +32,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--static", default="10,20", help="static node counts, comma-separated")
     p.add_argument("--every", type=float, default=5.0, help="switch spacing (s)")
+    p.add_argument("--relays", action="store_true", help="sweep the relays instead")
     args = p.parse_args(argv)
 
     from threadpoolctl import threadpool_limits
@@ -34,9 +42,12 @@ def main(argv: list[str] | None = None) -> None:
     from fieldsense.planning.mission import place_static, problem, static_readings
     from fieldsense.planning.planners.greedy import GreedyPlanner
     from fieldsense.planning.planners.hedge import (
+        RELAYS,
         Expected,
         HedgePlanner,
         _Recorder,
+        _relay,
+        _relay_times,
         continuation,
         decision_times,
         drop_still_legs,
@@ -74,6 +85,44 @@ def main(argv: list[str] | None = None) -> None:
         for t in range(5, int(times[-1]) + 1, 5):
             k = int(np.searchsorted(times, t - 1e-9))
             print(f"  {t:5d} " + "".join(f"{c.curve[k]:24.3f}" for c in shown))
+        if args.relays:
+            mi = next(c for c in candidates if c.label == "mi")
+            starts = [float(t) for t in times if 25 <= t <= 60 and float(t) % 5 == 0]
+            rec = _Recorder(expected, tuple(starts), [expected.rmse(pr.prior)])
+            mi_plan = drop_still_legs(planners["greedy MI"].plan(pr, visit=rec))
+            assert np.array_equal(mi_plan.path, mi.plan.path)  # the rival's own path
+            last = (HorizonPlanner(pr.planner.horizon), f"receding MI (H = {pr.planner.horizon})")
+            own = _relay_times(times, RELAYS)
+            swept = []
+            for t1 in starts:
+                for leg in (0.0, 5.0, 10.0, 15.0, 20.0):
+                    r = _relay(
+                        pr,
+                        expected,
+                        times,
+                        best,
+                        math.inf,
+                        (mi_plan, rec),
+                        t1,
+                        t1 + leg,
+                        last,
+                        lambda _a, _b: None,
+                    )
+                    assert r is not None  # never abandoned: no bound
+                    swept.append(r)
+            swept.sort(key=lambda c: c.score)
+            print(f"  {len(swept)} relays planned whole; the 8 best:")
+            for c in swept[:8]:
+                ratio = c.curve[1:] / best[1:]
+                print(
+                    f"    {c.label}: score {c.score:.3f}, worst at "
+                    f"{times[1 + int(np.argmax(ratio))]:g} s, ends at {c.curve[-1]:.3f} degC"
+                )
+            for rank, c in enumerate(swept, 1):
+                if c.relay in own:
+                    print(f"    RELAYS' {c.relay}: rank {rank}, score {c.score:.3f}")
+            print(f"  ({time.perf_counter() - tic:.0f} s)")
+            continue
         switches = tuple(
             float(t)
             for t in times[1:-1]

@@ -16,9 +16,15 @@ from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.hedge import (
+    RELAY_ROUND,
+    RELAYS,
     Candidate,
     Expected,
     HedgePlanner,
+    _Recorder,
+    _relay,
+    _relay_times,
+    continuation,
     decision_times,
     worst_ratio,
 )
@@ -166,3 +172,115 @@ def test_other_solvers_plan_in_one_thread() -> None:
     assert HedgePlanner(threads=4).thread_count(prob) == 1
     with pytest.raises(ValueError, match="threads must be >= 1"):
         HedgePlanner(threads=0)
+
+
+# SPLICED with receding-horizon MI (H = 2), 12 s: the relays are candidates, one is flown
+# and the others are abandoned
+RELAYED = SPLICED.with_values(planner={"horizon": 2}, platform={"budget_s": 12.0})
+
+
+@pytest.fixture(scope="module")
+def relayed() -> tuple[Problem, list[Candidate]]:
+    prob = _problem(RELAYED)
+    return prob, HedgePlanner().candidates(prob)
+
+
+def _relays(cands: list[Candidate]) -> list[Candidate]:
+    return [c for c in cands if c.relay is not None]
+
+
+def _unpruned(prob: Problem, cands: list[Candidate], t1: float, t2: float) -> Candidate:
+    """The relay ``(t1, t2)`` planned whole, never abandoned."""
+    mi = next(c for c in cands if c.label == "mi")
+    expected = Expected(prob)
+    times = decision_times(prob.platform.budget_s, prob.platform.decision_period_s)
+    rec = _Recorder(expected, (t1,), list(mi.curve))
+    times_mi, readings = mi.plan.readings(prob.sensor, prob.rate)
+    rec.states[t1] = prob.prior.condition(readings[: int(np.searchsorted(times_mi, t1 + 1e-9))])
+    best = np.min([c.curve for c in cands if c.label in ("mi", "entropy", "grid")], axis=0)
+    last = (HorizonPlanner(2), "receding MI (H = 2)")
+    out = _relay(prob, expected, times, best, math.inf, (mi.plan, rec), t1, t2, last, _no_tick)
+    assert out is not None
+    return out
+
+
+def _no_tick(_: int, __: int) -> None:
+    pass
+
+
+def test_relays_fly_greedy_mi_then_entropy_then_receding_mi(
+    relayed: tuple[Problem, list[Candidate]],
+) -> None:
+    prob, cands = relayed
+    times = decision_times(prob.platform.budget_s, prob.platform.decision_period_s)
+    # 12 s budget, 1 s decisions, each time the decision nearest RELAYS' fractions, the
+    # earlier of two as near: (1/3, 1/12) -> 4 s, 5 s; (1/3, 0) -> 4 s; (7/24, 1/12) ->
+    # 3 s (3.5), 4 s (4.5); (1/4, 0) -> 3 s
+    flown = {c.relay: c for c in _relays(cands)}
+    pairs = _relay_times(times, RELAYS)
+    assert pairs == [(4.0, 5.0), (4.0, 4.0), (3.0, 4.0), (3.0, 3.0)]
+    assert any(p in flown for p in pairs)
+    assert not all(p in flown for p in pairs)
+    mi = next(c.plan for c in cands if c.label == "mi")
+    bound = min(c.score for c in cands if c.relay is None and c.exact)
+    for r, (t1, t2) in enumerate(pairs):
+        c = _unpruned(prob, cands, t1, t2)
+        leg = f", entropy to {t2:g} s" if t2 > t1 else ""
+        assert c.label == f"mi to {t1:g} s{leg}, then receding MI (H = 2)"
+        before = np.linspace(0.0, t1, 17)
+        np.testing.assert_allclose(c.plan.positions(before), mi.positions(before), atol=1e-12)
+        # from t1, greedy entropy planned from the posterior given MI's readings up to t1
+        times_mi, readings = mi.readings(prob.sensor, prob.rate)
+        post = prob.prior.condition(readings[: int(np.searchsorted(times_mi, t1 + 1e-9))])
+        if t2 > t1:
+            ent = continuation(prob, mi, t1, post, GreedyPlanner("entropy"))
+            assert ent is not None
+            within = np.linspace(t1, t2, 9)
+            np.testing.assert_allclose(c.plan.positions(within), ent.positions(within), atol=1e-9)
+        # from t2, receding-horizon MI from the posterior given the readings up to t2
+        rt, rr = c.plan.readings(prob.sensor, prob.rate)
+        post2 = prob.prior.condition(rr[: int(np.searchsorted(rt, t2 + 1e-9))])
+        rmi = continuation(prob, c.plan, t2, post2, HorizonPlanner(2))
+        assert rmi is not None
+        after = np.linspace(t2, prob.platform.budget_s, 13)
+        np.testing.assert_allclose(c.plan.positions(after), rmi.positions(after), atol=1e-9)
+        # a relay is among the candidates unless it is behind the best of the rivals, the
+        # splices and the rounds before its own
+        if (t1, t2) in flown:
+            np.testing.assert_array_equal(flown[(t1, t2)].plan.path, c.plan.path)
+            # the same path; its posterior at t1 here is conditioned in one batch, the
+            # planner's decision by decision: rounding apart
+            assert flown[(t1, t2)].score == pytest.approx(c.score, rel=1e-12)
+        else:
+            assert c.score > bound
+        if r % RELAY_ROUND == RELAY_ROUND - 1:
+            done = [flown[p].score for p in pairs[r + 1 - RELAY_ROUND : r + 1] if p in flown]
+            bound = min([bound, *done])
+
+
+def test_relay_curves_are_exact(relayed: tuple[Problem, list[Candidate]]) -> None:
+    prob, cands = relayed
+    expected = Expected(prob)
+    times = decision_times(RELAYED.platform.budget_s, RELAYED.platform.decision_period_s)
+    rivals = [c for c in cands if c.label in ("mi", "entropy", "grid")]
+    best = np.min([c.curve for c in rivals], axis=0)
+    for t1, t2 in _relay_times(times, RELAYS):
+        c = _unpruned(prob, cands, t1, t2)
+        # the legs' posteriors as they were planned, against the plan's readings
+        # conditioned from the prior, and against the dense oracle from the definition
+        direct = expected.curve(c.plan, times, prob.prior, 0.0)
+        np.testing.assert_allclose(c.curve, direct, rtol=1e-9)
+        dense = _dense_curve(RELAYED, c.plan, expected.mask)
+        np.testing.assert_allclose(c.curve, dense, rtol=1e-4)
+        assert c.score == pytest.approx(worst_ratio(c.curve, best))
+    assert cands[0].score == min(c.score for c in cands)
+
+
+def test_relays_off_and_out_of_range() -> None:
+    prob = _problem(RELAYED)
+    assert not _relays(HedgePlanner(relays=0).candidates(prob))
+    off = _problem(RELAYED.with_values(planner={"relays": 0}))
+    assert not _relays(HedgePlanner().candidates(off))
+    assert Config().planner.relays == len(RELAYS)  # the default: every relay
+    with pytest.raises(ValueError, match="relays must be in"):
+        HedgePlanner(relays=len(RELAYS) + 1)

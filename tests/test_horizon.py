@@ -121,8 +121,8 @@ def test_budget_speed_and_region_are_never_exceeded(
         planner={"candidates": candidates, "rings": rings},
     )
     prob = _problem(cfg)
-    # every candidate of the horizon planner: the rivals, receding-horizon MI (horizon > 1)
-    # and every splice, screened or confirmed
+    # every candidate of the horizon planner: the rivals, receding-horizon MI (horizon > 1),
+    # every splice, screened or confirmed, and the relays (horizon > 1)
     cands = HedgePlanner(horizon).candidates(prob)
     assert any(c.label.startswith("receding") for c in cands) == (horizon > 1)
     for c in cands:

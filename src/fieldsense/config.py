@@ -230,6 +230,15 @@ class PlannerConfig:
         "in [1, 100]",
         lambda v: 1 <= v <= 100,
     )
+    relays: int = _key(
+        4,
+        "",
+        "relay candidates of the horizon planner (greedy MI, entropy, then receding MI; "
+        "each adds a receding-MI continuation to the planning time)",
+        "int",
+        "in [0, 4]",
+        lambda v: 0 <= v <= 4,
+    )
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,23 @@ the smallest worst ratio to the rivals' best,
     score = max_{t > 0} e(t) / b(t)                                  (1: never behind),
 
 ties to the first in the order greedy MI, entropy, grid, receding MI, then the splices by
-base, switch time and ``f``. The rivals' curves are exact (the greedy planners report their
+base, switch time and ``f``, then the relays.
+
+*Relays* (``RELAYS``, the first ``[planner] relays`` of them; with receding MI only) hand
+the flight from one greedy rule to another: greedy MI up to a switch (a quarter to a third
+of the budget), greedy entropy for a short leg (a twelfth of the budget, or none), then
+receding-horizon MI to the end. Static nodes leave the variance in bands along the edges
+and in the gaps between them; greedy MI leads while it clears the gaps near it, a short
+entropy leg takes the drone to the band that entropy itself would clear first, and receding
+MI sweeps what is left. Each is planned from the posterior and the pose where the previous
+rule stopped; its curve is the legs' own posteriors after each decision, exact, as the
+rivals' are (evaluated on the whole plan's readings instead where a switch is not a
+reading time). Each costs one receding-MI continuation (about half a flight's planning);
+they are planned in rounds of ``RELAY_ROUND``, and a relay is abandoned as soon as its
+exact curve is behind the best score of the rivals, the splices and the rounds before
+(rounds, not threads, fix that bound, so the plan does not depend on the thread count).
+
+The rivals' curves are exact (the greedy planners report their
 posterior after each decision; the grid's is conditioned decision by decision). Splices are
 screened on every ``SCREEN``-th reading with the noise variance divided by ``SCREEN`` (the
 same information per metre of path, an approximation), and the ``CONFIRM`` best screened
@@ -38,9 +54,11 @@ readings come).
 
 Every candidate keeps the speed, budget and flight region: the rivals do, a splice's prefix
 is a rival's, and its continuation is the grid planner's from the prefix's end with the
-budget left. The expected curve is exact for the known mean; with ``[field] mean_std > 0``
-it includes the mean's share of Eq. 5, and it is the expectation under the model, not the
-RMSE of one field.
+budget left; a relay's legs are greedy planners' from where the last one stopped.
+
+The expected curve is exact for the known mean; with ``[field] mean_std > 0`` it includes
+the mean's share of Eq. 5, and it is the expectation under the model, not the RMSE of one
+field.
 """
 
 from __future__ import annotations
@@ -75,6 +93,18 @@ SWITCHES = (0.5, 0.7, 0.9)
 """Switch times of the splices, as fractions of the budget."""
 FRACTIONS = (0.0, 0.3)
 """Variance fractions ``f`` of the cells a splice's coverage must still cover."""
+RELAYS: tuple[tuple[float, float], ...] = (
+    (1 / 3, 1 / 12),
+    (1 / 3, 0.0),
+    (7 / 24, 1 / 12),
+    (1 / 4, 0.0),
+)
+RELAY_ROUND = 2
+"""Relays planned together; a round's relays are abandoned once behind the best candidate
+of the rounds before (and of the rivals and splices)."""
+"""Relays ``(switch, leg)`` as fractions of the budget, in the order ``[planner] relays``
+takes them: greedy MI up to ``switch``, then greedy entropy for ``leg`` (none when 0), then
+receding-horizon MI to the end of the budget."""
 
 
 @dataclass
@@ -82,7 +112,8 @@ class Candidate:
     """A whole-flight plan, its expected RMSE (degC) at each decision time, and its score.
 
     ``base`` and ``switch`` (s) name a splice's rival and switch time (``None`` for a
-    rival); ``exact`` is whether ``curve`` was evaluated on every reading.
+    rival); ``relay`` is a relay's switch and the end of its entropy leg (s); ``exact`` is
+    whether ``curve`` was evaluated on every reading.
     """
 
     plan: Plan
@@ -92,6 +123,7 @@ class Candidate:
     base: int | None = None
     switch: float | None = None
     exact: bool = True
+    relay: tuple[float, float] | None = None
 
 
 class Expected:
@@ -168,12 +200,17 @@ class HedgePlanner:
     threads: int | None = None
     """Threads planning the rivals and splices (``None``: one per core, at most
     ``MAX_THREADS``); the plan is the same whatever the count."""
+    relays: int | None = None
+    """The first this many of ``RELAYS`` are candidates (``None``: the problem's
+    ``[planner] relays``); none without receding-horizon MI (horizon 1)."""
 
     def __post_init__(self) -> None:
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if self.relays is not None and not 0 <= self.relays <= len(RELAYS):
+            raise ValueError(f"relays must be in [0, {len(RELAYS)}], got {self.relays}")
 
     @property
     def name(self) -> str:
@@ -213,7 +250,11 @@ class HedgePlanner:
         ]
         if depth > 1:
             greedy.append((f"receding MI (H = {depth})", HorizonPlanner(depth)))
+        count_relays = problem.planner.relays if self.relays is None else self.relays
+        relays = _relay_times(times, RELAYS[:count_relays]) if depth > 1 else []
+        relay_switches = tuple(sorted({t1 for t1, _ in relays} - set(switches)))
         total = len(greedy) * (len(times) - 1) + 1
+        total += sum(len(times) - 1 - int(np.searchsorted(times, t1 - 1e-9)) for t1, _ in relays)
         count = [0]
         lock = threading.Lock()
 
@@ -224,7 +265,7 @@ class HedgePlanner:
                     progress(min(count[0], total - 1), total)
 
         def rival(planner: GreedyPlanner | HorizonPlanner) -> tuple[Plan, _Recorder]:
-            rec = _Recorder(expected, switches, [expected.rmse(problem.prior)])
+            rec = _Recorder(expected, switches + relay_switches, [expected.rmse(problem.prior)])
             return drop_still_legs(planner.plan(problem, tick, visit=rec)), rec
 
         def grid() -> Candidate:
@@ -249,9 +290,137 @@ class HedgePlanner:
                 c.score = worst_ratio(c.curve, best)
             bases = [c for c in rivals if c.label != "grid"]
             splices = _splices(problem, expected, times, best, bases, records, pool)
+            # relays in rounds of RELAY_ROUND, each abandoned once behind the best score so
+            # far (rounds, not threads, set that bound: the plan is the thread count's)
+            bound = min(c.score for c in rivals + splices)
+            relayed: list[Candidate] = []
+            last = (HorizonPlanner(depth), f"receding MI (H = {depth})")
+            mi = (results[0][0], records[0])
+            for r in range(0, len(relays), RELAY_ROUND):
+
+                def run(t12: tuple[float, float], limit: float = bound) -> Candidate | None:
+                    t1, t2 = t12
+                    return _relay(problem, expected, times, best, limit, mi, t1, t2, last, tick)
+
+                done = [c for c in pool.map(run, relays[r : r + RELAY_ROUND]) if c is not None]
+                relayed += done
+                bound = min([bound] + [c.score for c in done])
         if progress is not None:
             progress(total, total)
-        return sorted(rivals + splices, key=lambda c: c.score)  # stable: ties keep the order
+        everything = rivals + splices + relayed
+        return sorted(everything, key=lambda c: c.score)  # stable: ties keep the order
+
+
+def _relay_times(
+    times: Array, relays: tuple[tuple[float, float], ...]
+) -> list[tuple[float, float]]:
+    """Each relay's ``(switch, end of its entropy leg)`` (s) on the decision times ``times``
+    (the nearest to its fractions of the budget), strictly inside the budget; duplicates and
+    relays that would not fly a decision of receding MI are dropped."""
+    budget = float(times[-1])
+    out: list[tuple[float, float]] = []
+    for switch, leg in relays:
+        t1 = float(times[int(np.argmin(np.abs(times - switch * budget)))])
+        t2 = float(times[int(np.argmin(np.abs(times - (switch + leg) * budget)))])
+        if 0.0 < t1 <= t2 < budget and (t1, t2) not in out:
+            out.append((t1, t2))
+    return out
+
+
+class _BehindError(Exception):
+    """A relay's curve went over its bound: it cannot be flown."""
+
+
+def _relay(
+    problem: Problem,
+    expected: Expected,
+    times: Array,
+    best: Array,
+    limit: float,
+    base: tuple[Plan, _Recorder],
+    t1: float,
+    t2: float,
+    last: tuple[HorizonPlanner, str],
+    tick: Progress,
+) -> Candidate | None:
+    """Greedy MI (``base``: its plan and recorder) up to ``t1`` (s), greedy entropy from
+    there up to ``t2`` (none when equal), then ``last`` (the planner and its label) to the
+    end of the budget, scored against the rivals' best ``best``; ``None`` once its exact
+    curve is over ``limit`` times ``best`` at some time (where the switches are reading
+    times: the legs' curves are then exact)."""
+    plan, rec = base
+    k1 = int(np.searchsorted(times, t1 - 1e-9))
+    post = rec.states[t1]
+    curve = list(rec.curve[: k1 + 1])
+    aligned = all(_aligned(t, problem.rate) for t in (t1, t2))
+    bound = limit * best if aligned else None
+    if bound is not None and worst_ratio(np.array(curve), best[: len(curve)]) > limit:
+        return None
+    label = f"mi to {t1:g} s"
+    try:
+        if t2 > t1:
+            entropy = GreedyPlanner("entropy")
+            plan, post, part = _leg(problem, expected, plan, t1, post, entropy, t2, tick, bound, k1)
+            curve += part
+            label += f", entropy to {t2:g} s"
+        k2 = int(np.searchsorted(times, t2 - 1e-9))
+        plan, post, part = _leg(problem, expected, plan, t2, post, last[0], None, tick, bound, k2)
+    except _BehindError:
+        return None
+    curve += part
+    exact = np.array(curve)
+    if len(exact) != len(times) or not aligned:
+        # readings of a continuation are on its own clock: evaluate them on the plan's
+        exact = np.concatenate(
+            [exact[: k1 + 1], expected.curve(plan, times[k1 + 1 :], rec.states[t1], t1)]
+        )
+    score = worst_ratio(exact, best)
+    return Candidate(plan, exact, f"{label}, then {last[1]}", score, relay=(t1, t2))
+
+
+def _aligned(t: float, rate: float) -> bool:
+    """Whether ``t`` (s) is a reading time ``k / rate``: a continuation from ``t`` then reads
+    where the whole plan does."""
+    return abs(t * rate - round(t * rate)) < 1e-6
+
+
+def _leg(
+    problem: Problem,
+    expected: Expected,
+    base: Plan,
+    s: float,
+    post: Posterior,
+    planner: GreedyPlanner | HorizonPlanner,
+    until: float | None,
+    tick: Progress,
+    bound: Array | None = None,
+    k: int = 0,
+) -> tuple[Plan, Posterior, list[float]]:
+    """``base`` up to ``s`` (s), then ``planner`` from there up to ``until`` (``None``: the
+    end of the budget) with ``post`` (the posterior at ``s``) as its prior: the plan, the
+    posterior at its end and the expected RMSE after each of the leg's decisions. Raises
+    ``_BehindError`` once that RMSE exceeds ``bound`` (degC, at each decision time; ``s`` is the
+    ``k``-th), if given."""
+    p = problem.platform
+    here = base.positions(np.array([s]))[0]
+    end = p.budget_s if until is None else until
+    rest = replace(p, start=(float(here[0]), float(here[1])), budget_s=end - s)
+    curve: list[float] = []
+    last: list[Posterior] = [post]
+
+    def visit(_: float, q: Posterior) -> None:
+        curve.append(expected.rmse(q))
+        last[0] = q
+        at = k + len(curve)
+        if bound is not None and at < len(bound) and curve[-1] > bound[at]:
+            raise _BehindError
+
+    cont = planner.plan(replace(problem, prior=post, platform=rest), tick, visit=visit)
+    keep = base.t < s - 1e-9
+    t = np.concatenate([base.t[keep], [s], s + cont.t[1:]])
+    path = np.vstack([base.path[keep], here[None, :], cont.path[1:]])
+    gains = np.concatenate([base.gains[: int(keep.sum())], np.full(len(cont.t) - 1, np.nan)])
+    return drop_still_legs(Plan(t, path, gains, base.planner)), last[0], curve
 
 
 def _blas_pinned() -> AbstractContextManager[object]:
