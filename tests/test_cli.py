@@ -275,6 +275,29 @@ def test_plan_waypoints_respect_start_speed_region_and_budget(
     assert f"{TINY.static.count} static nodes" in stdout
 
 
+def test_plan_horizon_says_what_it_flies_and_how_near_the_best(
+    capsys: pytest.CaptureFixture[str], files: Files, tmp_path: Path
+) -> None:
+    out = tmp_path / "wp_horizon.csv"
+    status, stdout, err = run(capsys, "plan", files.config, "--planner", "horizon", "--out", out)
+    assert (status, err) == (0, "")
+    check_plan(out, TINY)
+    lines = stdout.splitlines()
+    assert lines[0].startswith("horizon: ")
+    # the second line names the flown candidate and its score, as the planner computed them
+    from fieldsense.gp.prior import prior_from_config
+    from fieldsense.planning.mission import place_static, problem, static_readings
+    from fieldsense.planning.planners.hedge import HedgePlanner, spoken
+
+    prior = prior_from_config(TINY)
+    if TINY.static.count:
+        prior = prior.condition(static_readings(TINY, place_static(TINY).poses))
+    chosen = HedgePlanner().candidates(problem(TINY, prior))[0]
+    assert lines[1].startswith(
+        f"horizon: flies {spoken(chosen.label)}: expected RMSE at most {chosen.score:.3f} x"
+    )
+
+
 @pytest.mark.parametrize("planner", PLANNERS)
 def test_plan_with_nodes_from_place(
     capsys: pytest.CaptureFixture[str], files: Files, tmp_path: Path, planner: str

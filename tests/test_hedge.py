@@ -26,6 +26,7 @@ from fieldsense.planning.planners.hedge import (
     _relay_times,
     continuation,
     decision_times,
+    spoken,
     worst_ratio,
 )
 from fieldsense.planning.planners.horizon import HorizonPlanner
@@ -134,6 +135,8 @@ def test_the_rivals_are_the_other_planners_plans() -> None:
     np.testing.assert_array_equal(chosen.path, cands[0].plan.path)
     np.testing.assert_array_equal(chosen.t, cands[0].plan.t)
     assert chosen.planner == "horizon"
+    assert chosen.note.startswith(f"flies {spoken(cands[0].label)}: expected RMSE at most ")
+    assert f"{cands[0].score:.3f} x the best of greedy MI, entropy and the grid" in chosen.note
     by_label = {c.label: c.plan for c in cands}
     for label, plan in (
         ("mi", GreedyPlanner("mi").plan(prob)),
@@ -284,3 +287,13 @@ def test_relays_off_and_out_of_range() -> None:
     assert Config().planner.relays == len(RELAYS)  # the default: every relay
     with pytest.raises(ValueError, match="relays must be in"):
         HedgePlanner(relays=len(RELAYS) + 1)
+
+
+def test_labels_are_spoken_for_users() -> None:
+    assert spoken("mi") == "greedy MI"
+    assert spoken("entropy to 84 s, then cover f = 0") == "greedy entropy to 84 s, then cover f = 0"
+    assert spoken("mi to 40 s, entropy to 50 s, then receding MI (H = 4)") == (
+        "greedy MI to 40 s, entropy to 50 s, then receding MI (H = 4)"
+    )
+    assert spoken("grid") == "the grid"
+    assert spoken("receding MI (H = 4)") == "receding MI (H = 4)"

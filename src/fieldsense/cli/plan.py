@@ -169,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
             f"{plan.t[-1]:.1f} s, {readings} readings at {cfg.sensor.rate_hz:g} Hz, "
             f"{len(mission.static)} static nodes; wrote {path}"
         )
+    if len(mission.plans) == 1 and mission.plans[0].note:
+        print(f"{args.planner}: {mission.plans[0].note}")
     if mission.holds:
         print(f"{args.planner}: {mission.holds} decisions held still to keep the separation")
     return 0

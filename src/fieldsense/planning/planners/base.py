@@ -80,12 +80,16 @@ class Plan:
         ``(k - 1,)`` criterion value of each decision (nats); NaN for the fixed grid.
     planner
         Name of the planner that made it.
+    note
+        What the planner chose, in a line, where it chose among plans (``""``: nothing to
+        say).
     """
 
     t: Array
     path: Array
     gains: Array
     planner: str
+    note: str = ""
 
     def sample_times(self, rate: float) -> Array:
         """Reading times ``k / rate`` (s), ``k >= 1``, up to the end of the path."""

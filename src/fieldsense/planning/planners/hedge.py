@@ -87,6 +87,8 @@ SCREEN_EVERY = 5
 """... and at every ``SCREEN_EVERY``-th decision time only (the end of the budget kept)."""
 CONFIRM = 3
 """Screened splices evaluated exactly before the choice."""
+RIVALS = ("mi", "entropy", "grid")
+"""The labels of the rivals whose pointwise best the candidates are scored against."""
 MAX_THREADS = 4
 """At most this many threads by default: there are four rivals."""
 SWITCHES = (0.5, 0.7, 0.9)
@@ -227,8 +229,18 @@ class HedgePlanner:
         return max(1, min(MAX_THREADS, os.cpu_count() or 1))
 
     def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
-        chosen = self.candidates(problem, progress)[0]
-        return replace(chosen.plan, planner=self.name)
+        cands = self.candidates(problem, progress)
+        chosen = cands[0]
+        best = np.min([c.curve for c in cands if c.label in RIVALS], axis=0)
+        p = problem.platform
+        times = decision_times(p.budget_s, p.decision_period_s)
+        worst = float(times[1 + int(np.argmax(chosen.curve[1:] / best[1:]))])
+        note = (
+            f"flies {spoken(chosen.label)}: expected RMSE at most {chosen.score:.3f} x the best of "
+            f"greedy MI, entropy and the grid at every decision time (worst at {worst:g} s; "
+            f"{chosen.curve[-1]:.3f} degC at the end, the best of them {best[-1]:.3f})"
+        )
+        return replace(chosen.plan, planner=self.name, note=note)
 
     def candidates(self, problem: Problem, progress: Progress | None = None) -> list[Candidate]:
         """Every candidate, scored, best first (ties in the order of the module docstring);
@@ -289,7 +301,7 @@ class HedgePlanner:
             for c in rivals:
                 c.score = worst_ratio(c.curve, best)
             bases = [c for c in rivals if c.label != "grid"]
-            splices = _splices(problem, expected, times, best, bases, records, pool)
+            splices = _splices(problem, expected, times, best, bases, records, switches, pool)
             # relays in rounds of RELAY_ROUND, each abandoned once behind the best score so
             # far (rounds, not threads, set that bound: the plan is the thread count's)
             bound = min(c.score for c in rivals + splices)
@@ -309,6 +321,16 @@ class HedgePlanner:
             progress(total, total)
         everything = rivals + splices + relayed
         return sorted(everything, key=lambda c: c.score)  # stable: ties keep the order
+
+
+def spoken(label: str) -> str:
+    """A candidate's label for a user: ``mi`` is greedy MI, ``entropy`` greedy entropy."""
+    if label == "grid":
+        return "the grid"
+    for short, long in (("mi", "greedy MI"), ("entropy", "greedy entropy")):
+        if label == short or label.startswith(f"{short} "):
+            return long + label[len(short) :]
+    return label
 
 
 def _relay_times(
@@ -442,15 +464,17 @@ def _splices(
     best: Array,
     bases: list[Candidate],
     records: list[_Recorder],
+    switches: tuple[float, ...],
     pool: ThreadPoolExecutor,
 ) -> list[Candidate]:
-    """Every splice of ``bases`` (screened, a base per task in ``pool``), and the
-    ``CONFIRM`` best evaluated exactly (the others' scores are then set to infinity: they are
-    never flown)."""
+    """Every splice of ``bases`` at each of ``switches`` (s; screened, a base per task in
+    ``pool``), and the ``CONFIRM`` best evaluated exactly (the others' scores are then set
+    to infinity: they are never flown)."""
 
     def screened(b: int) -> list[Candidate]:
         base, rec, out = bases[b], records[b], []
-        for s, post in rec.states.items():
+        for s in (s for s in switches if s in rec.states):
+            post = rec.states[s]
             k = int(np.searchsorted(times, s + 1e-9))
             for f in FRACTIONS:
                 plan = splice(problem, base.plan, s, post, f, expected.mask)
