@@ -43,6 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     from fieldsense.planning.planners.greedy import GreedyPlanner
     from fieldsense.planning.planners.hedge import (
         RELAYS,
+        RIVALS,
         Expected,
         HedgePlanner,
         _Recorder,
@@ -51,6 +52,7 @@ def main(argv: list[str] | None = None) -> None:
         continuation,
         decision_times,
         drop_still_legs,
+        rivals_best,
         worst_ratio,
     )
     from fieldsense.planning.planners.horizon import HorizonPlanner
@@ -71,8 +73,8 @@ def main(argv: list[str] | None = None) -> None:
         expected = Expected(pr)
         times = decision_times(pr.platform.budget_s, pr.platform.decision_period_s)
         candidates = HedgePlanner(threads=1).candidates(pr)
-        rivals = [c for c in candidates if c.label in ("mi", "entropy", "grid")]
-        best = np.min([c.curve for c in rivals], axis=0)
+        rivals = [c for c in candidates if c.label in RIVALS]
+        best = rivals_best(candidates)
         print(
             f"{static} static nodes: flown {candidates[0].label!r}, score {candidates[0].score:.3f}"
         )

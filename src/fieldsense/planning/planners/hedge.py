@@ -101,12 +101,12 @@ RELAYS: tuple[tuple[float, float], ...] = (
     (7 / 24, 1 / 12),
     (1 / 4, 0.0),
 )
-RELAY_ROUND = 2
-"""Relays planned together; a round's relays are abandoned once behind the best candidate
-of the rounds before (and of the rivals and splices)."""
 """Relays ``(switch, leg)`` as fractions of the budget, in the order ``[planner] relays``
 takes them: greedy MI up to ``switch``, then greedy entropy for ``leg`` (none when 0), then
 receding-horizon MI to the end of the budget."""
+RELAY_ROUND = 2
+"""Relays planned together; a round's relays are abandoned once behind the best candidate
+of the rounds before (and of the rivals and splices)."""
 
 
 @dataclass
@@ -231,7 +231,7 @@ class HedgePlanner:
     def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
         cands = self.candidates(problem, progress)
         chosen = cands[0]
-        best = np.min([c.curve for c in cands if c.label in RIVALS], axis=0)
+        best = rivals_best(cands)
         p = problem.platform
         times = decision_times(p.budget_s, p.decision_period_s)
         worst = float(times[1 + int(np.argmax(chosen.curve[1:] / best[1:]))])
@@ -297,7 +297,7 @@ class HedgePlanner:
             ]
             records = [rec for _, rec in results]
             rivals.insert(2, gridded.result())
-            best = np.min([c.curve for c in rivals[:3]], axis=0)
+            best = rivals_best(rivals)
             for c in rivals:
                 c.score = worst_ratio(c.curve, best)
             bases = [c for c in rivals if c.label != "grid"]
@@ -321,6 +321,11 @@ class HedgePlanner:
             progress(total, total)
         everything = rivals + splices + relayed
         return sorted(everything, key=lambda c: c.score)  # stable: ties keep the order
+
+
+def rivals_best(candidates: list[Candidate]) -> Array:
+    """The pointwise best of the rivals' curves among ``candidates`` (``RIVALS``; degC)."""
+    return np.asarray(np.min([c.curve for c in candidates if c.label in RIVALS], axis=0))
 
 
 def spoken(label: str) -> str:
@@ -372,7 +377,7 @@ def _relay(
     times: the legs' curves are then exact)."""
     plan, rec = base
     k1 = int(np.searchsorted(times, t1 - 1e-9))
-    post = rec.states[t1]
+    post = at_t1 = rec.states[t1]
     curve = list(rec.curve[: k1 + 1])
     aligned = all(_aligned(t, problem.rate) for t in (t1, t2))
     bound = limit * best if aligned else None
@@ -393,9 +398,7 @@ def _relay(
     exact = np.array(curve)
     if len(exact) != len(times) or not aligned:
         # readings of a continuation are on its own clock: evaluate them on the plan's
-        exact = np.concatenate(
-            [exact[: k1 + 1], expected.curve(plan, times[k1 + 1 :], rec.states[t1], t1)]
-        )
+        exact = np.concatenate([exact[: k1 + 1], expected.curve(plan, times[k1 + 1 :], at_t1, t1)])
     score = worst_ratio(exact, best)
     return Candidate(plan, exact, f"{label}, then {last[1]}", score, relay=(t1, t2))
 
@@ -423,10 +426,7 @@ def _leg(
     posterior at its end and the expected RMSE after each of the leg's decisions. Raises
     ``_BehindError`` once that RMSE exceeds ``bound`` (degC, at each decision time; ``s`` is the
     ``k``-th), if given."""
-    p = problem.platform
-    here = base.positions(np.array([s]))[0]
-    end = p.budget_s if until is None else until
-    rest = replace(p, start=(float(here[0]), float(here[1])), budget_s=end - s)
+    end = problem.platform.budget_s if until is None else until
     curve: list[float] = []
     last: list[Posterior] = [post]
 
@@ -437,12 +437,8 @@ def _leg(
         if bound is not None and at < len(bound) and curve[-1] > bound[at]:
             raise _BehindError
 
-    cont = planner.plan(replace(problem, prior=post, platform=rest), tick, visit=visit)
-    keep = base.t < s - 1e-9
-    t = np.concatenate([base.t[keep], [s], s + cont.t[1:]])
-    path = np.vstack([base.path[keep], here[None, :], cont.path[1:]])
-    gains = np.concatenate([base.gains[: int(keep.sum())], np.full(len(cont.t) - 1, np.nan)])
-    return drop_still_legs(Plan(t, path, gains, base.planner)), last[0], curve
+    cont = planner.plan(_from(problem, base, s, post, end), tick, visit=visit)
+    return _joined(base, s, cont), last[0], curve
 
 
 def _blas_pinned() -> AbstractContextManager[object]:
@@ -543,16 +539,28 @@ def continuation(
     the budget left and ``post`` (the posterior at ``s``) as its prior, scored over
     ``region`` (``None``: the problem's own); ``None`` when that plan has fewer than
     ``min_waypoints`` waypoints."""
-    p = problem.platform
-    here = base.positions(np.array([s]))[0]
-    rest = replace(p, start=(float(here[0]), float(here[1])), budget_s=p.budget_s - s)
-    sub = replace(problem, prior=post, platform=rest)
+    sub = _from(problem, base, s, post, problem.platform.budget_s)
     if region is not None:
         sub = replace(sub, score_region=region)
     cont = planner.plan(sub)
     if len(cont.t) < min_waypoints:
         return None
+    return _joined(base, s, cont)
+
+
+def _from(problem: Problem, base: Plan, s: float, post: Posterior, end: float) -> Problem:
+    """``problem`` from where ``base`` is at ``s`` (s) to ``end`` (s), with ``post`` (the
+    posterior at ``s``) as its prior."""
+    here = base.positions(np.array([s]))[0]
+    p = problem.platform
+    rest = replace(p, start=(float(here[0]), float(here[1])), budget_s=end - s)
+    return replace(problem, prior=post, platform=rest)
+
+
+def _joined(base: Plan, s: float, cont: Plan) -> Plan:
+    """``base`` up to ``s`` (s), then ``cont`` (planned from there, its clock from 0)."""
     keep = base.t < s - 1e-9
+    here = base.positions(np.array([s]))[0]
     t = np.concatenate([base.t[keep], [s], s + cont.t[1:]])
     path = np.vstack([base.path[keep], here[None, :], cont.path[1:]])
     gains = np.concatenate([base.gains[: int(keep.sum())], np.full(len(cont.t) - 1, np.nan)])
