@@ -225,7 +225,7 @@ def test_relays_fly_greedy_mi_then_entropy_then_receding_mi(
     assert any(p in flown for p in pairs)
     assert not all(p in flown for p in pairs)
     mi = next(c.plan for c in cands if c.label == "mi")
-    bound = min(c.score for c in cands if c.relay is None and c.exact)
+    bound = min(c.score for c in cands if c.relay is None and c.exact and not c.refined)
     for r, (t1, t2) in enumerate(pairs):
         c = _unpruned(prob, cands, t1, t2)
         leg = f", entropy to {t2:g} s" if t2 > t1 else ""
@@ -297,3 +297,35 @@ def test_labels_are_spoken_for_users() -> None:
     )
     assert spoken("grid") == "the grid"
     assert spoken("receding MI (H = 4)") == "receding MI (H = 4)"
+
+
+def test_the_refined_candidate_is_the_best_other_after_local_search(
+    relayed: tuple[Problem, list[Candidate]],
+) -> None:
+    prob, cands = relayed
+    refined = [c for c in cands if c.refined]
+    assert len(refined) == 1
+    r = refined[0]
+    others = [c for c in cands if not c.refined]
+    top = min(others, key=lambda c: c.score)
+    rounds = RELAYED.planner.refine
+    assert r.label.startswith(f"{top.label}, refined (")
+    assert r.label.endswith(f" of {rounds} rounds kept)")
+    # its curve is exact: the plan's readings from the prior, and the dense oracle
+    expected = Expected(prob)
+    times = decision_times(RELAYED.platform.budget_s, RELAYED.platform.decision_period_s)
+    np.testing.assert_allclose(r.curve, expected.curve(r.plan, times, prob.prior, 0.0))
+    np.testing.assert_allclose(r.curve, _dense_curve(RELAYED, r.plan, expected.mask), rtol=1e-4)
+    best = np.min([c.curve for c in cands if c.label in ("mi", "entropy", "grid")], axis=0)
+    assert r.score == pytest.approx(worst_ratio(r.curve, best), rel=1e-12)
+    # the same start; flown only if no other candidate scores as well
+    np.testing.assert_array_equal(r.plan.path[0], top.plan.path[0])
+    assert (cands[0] is r) == (r.score < top.score)
+
+
+def test_refinement_off_and_out_of_range() -> None:
+    prob = _problem(SPLICED.with_values(planner={"refine": 0}))
+    assert not [c for c in HedgePlanner().candidates(prob) if c.refined]
+    assert not [c for c in HedgePlanner(refine=0).candidates(_problem(SPLICED)) if c.refined]
+    with pytest.raises(ValueError, match="refine must be >= 0"):
+        HedgePlanner(refine=-1)

@@ -239,6 +239,15 @@ class PlannerConfig:
         "in [0, 4]",
         lambda v: 0 <= v <= 4,
     )
+    refine: int = _key(
+        300,
+        "",
+        "rounds of local search on the horizon planner's best candidate against the rivals' "
+        "best (two moves a round; 0: none)",
+        "int",
+        "in [0, 100000]",
+        lambda v: 0 <= v <= 100_000,
+    )
 
 
 @dataclass(frozen=True)

@@ -80,6 +80,7 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
+from fieldsense.planning.planners.refine import refine
 
 SCREEN = 8
 """Splices are screened on every ``SCREEN``-th reading (noise variance / ``SCREEN``)..."""
@@ -114,8 +115,9 @@ class Candidate:
     """A whole-flight plan, its expected RMSE (degC) at each decision time, and its score.
 
     ``base`` and ``switch`` (s) name a splice's rival and switch time (``None`` for a
-    rival); ``relay`` is a relay's switch and the end of its entropy leg (s); ``exact`` is
-    whether ``curve`` was evaluated on every reading.
+    rival); ``relay`` is a relay's switch and the end of its entropy leg (s); ``refined``
+    whether it is the best other candidate after local search (:mod:`.refine`); ``exact``
+    is whether ``curve`` was evaluated on every reading.
     """
 
     plan: Plan
@@ -126,6 +128,7 @@ class Candidate:
     switch: float | None = None
     exact: bool = True
     relay: tuple[float, float] | None = None
+    refined: bool = False
 
 
 class Expected:
@@ -205,6 +208,9 @@ class HedgePlanner:
     relays: int | None = None
     """The first this many of ``RELAYS`` are candidates (``None``: the problem's
     ``[planner] relays``); none without receding-horizon MI (horizon 1)."""
+    refine: int | None = None
+    """Rounds of local search on the best candidate (:mod:`.refine`; ``None``: the
+    problem's ``[planner] refine``; 0: none)."""
 
     def __post_init__(self) -> None:
         if self.horizon is not None and self.horizon < 1:
@@ -213,6 +219,8 @@ class HedgePlanner:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.relays is not None and not 0 <= self.relays <= len(RELAYS):
             raise ValueError(f"relays must be in [0, {len(RELAYS)}], got {self.relays}")
+        if self.refine is not None and self.refine < 0:
+            raise ValueError(f"refine must be >= 0, got {self.refine}")
 
     @property
     def name(self) -> str:
@@ -267,6 +275,8 @@ class HedgePlanner:
         relay_switches = tuple(sorted({t1 for t1, _ in relays} - set(switches)))
         total = len(greedy) * (len(times) - 1) + 1
         total += sum(len(times) - 1 - int(np.searchsorted(times, t1 - 1e-9)) for t1, _ in relays)
+        rounds = problem.planner.refine if self.refine is None else self.refine
+        total += rounds
         count = [0]
         lock = threading.Lock()
 
@@ -317,10 +327,42 @@ class HedgePlanner:
                 done = [c for c in pool.map(run, relays[r : r + RELAY_ROUND]) if c is not None]
                 relayed += done
                 bound = min([bound] + [c.score for c in done])
+            refined = []
+            if rounds > 0:
+                top = min(rivals + splices + relayed, key=lambda c: c.score)
+                refined = [_refined(problem, expected, times, best, top, rounds, pool, tick)]
         if progress is not None:
             progress(total, total)
-        everything = rivals + splices + relayed
+        everything = rivals + splices + relayed + refined
         return sorted(everything, key=lambda c: c.score)  # stable: ties keep the order
+
+
+def _refined(
+    problem: Problem,
+    expected: Expected,
+    times: Array,
+    best: Array,
+    top: Candidate,
+    rounds: int,
+    pool: ThreadPoolExecutor,
+    tick: Progress,
+) -> Candidate:
+    """``top`` after ``rounds`` rounds of :func:`.refine.refine`, scored exactly."""
+    out = refine(
+        problem,
+        expected.rmse,
+        expected.gram,
+        int(expected.mask.sum()),
+        times,
+        best,
+        top.plan,
+        rounds,
+        pool,
+        lambda: tick(0, 0),
+    )
+    curve = expected.curve(out.plan, times, problem.prior, 0.0)
+    label = f"{top.label}, refined ({out.kept} of {rounds} rounds kept)"
+    return Candidate(out.plan, curve, label, worst_ratio(curve, best), refined=True)
 
 
 def rivals_best(candidates: list[Candidate]) -> Array:
