@@ -1,14 +1,16 @@
 """Planning time of the horizon planner against the planners it plans itself.
 
 Run: ``.venv/bin/python benchmarks/bench_horizon.py [--repeats N] [--threads N]
-[--static C] [--horizon H] [--planner-threads T[,T...]]``. Plans the default 120 s flight
+[--static C] [--horizon H] [--planner-threads T[,T...]] [--relays R[,R...]]
+[--refine K[,K...]]``. Plans the default 120 s flight
 (31 Hz, 16 candidates, the default arena and MI lattice) after ``C`` static nodes placed by
 greedy MI, and prints the median wall time (and CPU time) of ``N`` plans per planner (after
 one warm-up plan of the grid): the grid, greedy entropy, greedy MI, receding-horizon MI with
 ``H`` (when ``H > 1``) and the horizon planner, which plans all of these, its splices and
-its relays, with each of the thread counts ``T`` (default: 1 and its default, one per core
-up to four), and in its default threads with each relay count ``R`` other than the
-configured one (``--relays R[,R...]``, default 0: what the relays cost).
+its relays and refines the best, with each of the thread counts ``T`` (default: 1 and its
+default, one per core up to four), and in its default threads with each relay count ``R``
+other than the configured one (default 0: what the relays cost) and each count ``K`` of
+refinement rounds other than the configured one (default 0: what the refinement costs).
 BLAS threads are pinned and printed, and the machine's load average before and after. The
 issue asks for a 120 s flight planned "in seconds"; the figure says whether it is.
 """
@@ -70,6 +72,12 @@ def main() -> None:
         help="the horizon planner's relay counts, comma-separated (default: 0 and [planner] "
         "relays, in its own threads)",
     )
+    parser.add_argument(
+        "--refine",
+        default=None,
+        help="the horizon planner's refinement rounds, comma-separated (default: 0 and "
+        "[planner] refine, in its own threads)",
+    )
     args = parser.parse_args()
     from threadpoolctl import threadpool_info, threadpool_limits
 
@@ -95,6 +103,11 @@ def main() -> None:
             if r != prob.planner.relays:
                 label = f"horizon (H = {depth}, {own} threads, {r} relays)"
                 planners.append((label, HedgePlanner(depth, own, relays=r)))
+        rounds = [0] if args.refine is None else _ints(args.refine)
+        for k in dict.fromkeys(rounds):
+            if k != prob.planner.refine:
+                label = f"horizon (H = {depth}, {own} threads, {k} refinement rounds)"
+                planners.append((label, HedgePlanner(depth, own, refine=k)))
         make_planner("grid").plan(prob)  # warm-up
         for name, planner in planners:
             med, times, cpu = median_time(partial(planner.plan, prob), args.repeats)

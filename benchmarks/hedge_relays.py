@@ -1,4 +1,4 @@
-"""What the horizon planner's relays buy away from the default study they were picked on.
+"""What the horizon planner's relays and refinement buy away from the default study.
 
 Run: ``.venv/bin/python benchmarks/hedge_relays.py``.
 
@@ -7,10 +7,12 @@ were chosen on the default study with 10 and 20 static nodes (``hedge_switches.p
 --relays``). This plans the horizon planner's candidates (``HedgePlanner.candidates``) for
 other static counts, budgets and speeds, with static nodes placed by greedy MI as the study
 places them, and prints the flown plan's score (``max_t e(t) / best_rival(t)``, expected
-RMSE, exact) with the relays and without them (the best candidate that is not a relay, as
-``[planner] relays = 0`` would fly), and the planning time with them. A relay can only
-lower the score: it is one more candidate. BLAS on one thread, the planner's default
-threads; about two minutes.
+RMSE, exact), its planning time, and the best candidate before the refinement (as
+``[planner] refine = 0`` would fly: the relays' effect) and the best that is neither refined
+nor a relay (as ``relays = 0, refine = 0`` would fly; the refinement then starts from
+another candidate, so this is a bound on what the relays buy, not the planner with
+``relays = 0``). A relay or the refined plan can only lower the score: each is one more
+candidate. BLAS on one thread, the planner's default threads; about seven minutes.
 """
 
 from __future__ import annotations
@@ -47,11 +49,13 @@ def main() -> None:
         tic = time.perf_counter()
         cands = HedgePlanner().candidates(prob)
         took = time.perf_counter() - tic
-        without = next(c for c in cands if c.relay is None)
+        unrefined = next(c for c in cands if not c.refined)
+        neither = next(c for c in cands if c.relay is None and not c.refined)
         print(
             f"{name}: flies {spoken(cands[0].label)}, score {cands[0].score:.3f} "
-            f"(planned in {took:.1f} s); without relays {spoken(without.label)}, "
-            f"score {without.score:.3f}"
+            f"(planned in {took:.1f} s); before refinement {spoken(unrefined.label)}, "
+            f"score {unrefined.score:.3f}; neither refined nor a relay "
+            f"{spoken(neither.label)}, score {neither.score:.3f}"
         )
     print(f"load average after: {os.getloadavg()[0]:.1f} (1 min)")
 

@@ -240,7 +240,7 @@ class PlannerConfig:
         lambda v: 0 <= v <= 4,
     )
     refine: int = _key(
-        300,
+        600,
         "",
         "rounds of local search on the horizon planner's best candidate against the rivals' "
         "best (two moves a round; 0: none)",
