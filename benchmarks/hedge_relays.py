@@ -12,7 +12,7 @@ RMSE, exact), its planning time, and the best candidate before the refinement (a
 nor a relay (as ``relays = 0, refine = 0`` would fly; the refinement then starts from
 another candidate, so this is a bound on what the relays buy, not the planner with
 ``relays = 0``). A relay or the refined plan can only lower the score: each is one more
-candidate. BLAS on one thread, the planner's default threads; about seven minutes.
+candidate. BLAS on one thread, the planner's default threads; about fifteen minutes.
 """
 
 from __future__ import annotations

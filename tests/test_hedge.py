@@ -296,6 +296,9 @@ def test_labels_are_spoken_for_users() -> None:
         "greedy MI to 40 s, entropy to 50 s, then receding MI (H = 4)"
     )
     assert spoken("grid") == "the grid"
+    assert spoken("entropy, refined (41 of 600 rounds kept)") == (
+        "greedy entropy, refined (41 of 600 rounds kept)"
+    )
     assert spoken("receding MI (H = 4)") == "receding MI (H = 4)"
 
 

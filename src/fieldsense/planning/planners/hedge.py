@@ -375,7 +375,7 @@ def spoken(label: str) -> str:
     if label == "grid":
         return "the grid"
     for short, long in (("mi", "greedy MI"), ("entropy", "greedy entropy")):
-        if label == short or label.startswith(f"{short} "):
+        if label == short or label.startswith((f"{short} ", f"{short},")):
             return long + label[len(short) :]
     return label
 
