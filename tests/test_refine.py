@@ -85,7 +85,7 @@ def test_flown_paths_keep_the_speed_the_budget_the_region_and_the_start(seed: in
     rng = np.random.default_rng(seed)
     lo, hi = np.array([0.3, 0.3]), np.array([1.7, 1.7])
     points = np.vstack([[1.0, 1.0], rng.uniform(-0.5, 2.5, (rng.integers(2, 30), 2))])
-    speed, budget = float(rng.uniform(0.1, 2.0)), float(rng.uniform(1.0, 20.0))
+    speed, budget = float(rng.uniform(0.1, 2.0)), float(rng.uniform(1.0, 60.0))
     plan = _flown(points, lo, hi, speed, budget, 1.8, "x")
     legs = np.linalg.norm(np.diff(plan.path[:, :2], axis=0), axis=1)
     np.testing.assert_allclose(legs / np.diff(plan.t), speed, rtol=1e-9)  # flown at speed
@@ -95,6 +95,10 @@ def test_flown_paths_keep_the_speed_the_budget_the_region_and_the_start(seed: in
     assert np.all(plan.path[:, :2] <= hi + 1e-12)
     np.testing.assert_array_equal(plan.path[0, :2], [1.0, 1.0])
     np.testing.assert_array_equal(plan.path[:, 2], 1.8)
+    # the whole budget is flown, unless the path ran into a corner of the region
+    end = plan.path[-1, :2]
+    corner = np.all((np.abs(end - lo) < 1e-9) | (np.abs(end - hi) < 1e-9))
+    assert plan.t[-1] == pytest.approx(budget, abs=1e-9) or corner
 
 
 def test_refinement_only_lowers_its_objective_and_keeps_the_start() -> None:

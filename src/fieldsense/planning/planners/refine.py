@@ -15,8 +15,9 @@ best candidate is refined directly, by a seeded local search on its waypoints:
    the start stays where it is.
 2. The bent polyline is clipped to the flight region (a box: clipping is a projection and
    keeps it inside) and flown at the full speed along its length, each leg timed by
-   ``length / speed``, and cut at the end of the budget: speed, budget and region hold by
-   construction.
+   ``length / speed``, and cut at the end of the budget (or, when shorter, flown on
+   straight ahead from its end, sliding along a wall, to the end of the budget: more readings
+   never raise the posterior variance): speed, budget and region hold by construction.
 3. ``BATCH`` moves are drawn and evaluated (in the planner's threads; the batch does not
    depend on their number, so neither does the plan); the best is kept if it lowers the
    objective ``J = max_t r(t) + EXCESS mean_t max(r(t) - 1, 0)``, ``r = e / b``: the score,
@@ -308,7 +309,9 @@ def _flown(
     points: Array, lo: Array, hi: Array, speed: float, budget: float, height: float, name: str
 ) -> Plan:
     """The polyline ``points`` (m) clipped to the box ``[lo, hi]``, flown at ``speed`` (m/s)
-    and cut at ``budget`` (s); legs of zero length are dropped."""
+    and cut at ``budget`` (s); legs of zero length are dropped. A polyline shorter than the
+    budget is flown on straight ahead from its end, sliding along a wall it meets, until the
+    budget (or a corner) is reached: more readings never raise the posterior variance."""
     xy = np.clip(points, lo, hi)
     legs = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     moving = np.concatenate([[True], legs > 1e-12])
@@ -319,5 +322,33 @@ def _flown(
         f = (budget - t[k - 1]) / (t[k] - t[k - 1])
         xy = np.vstack([xy[:k], xy[k - 1] + f * (xy[k] - xy[k - 1])])
         t = np.append(t[:k], budget)
+    elif len(xy) > 1:
+        xy, t = _flown_on(xy, t, lo, hi, speed, budget)
     path = np.column_stack([xy, np.full(len(t), height)])
     return Plan(t, path, np.full(len(t) - 1, np.nan), name)
+
+
+def _flown_on(
+    xy: Array, t: Array, lo: Array, hi: Array, speed: float, budget: float
+) -> tuple[Array, Array]:
+    """``xy`` at times ``t`` (s) flown on from its end along its last leg's heading, at
+    ``speed``, inside ``[lo, hi]`` (sliding along a wall it meets), up to ``budget`` (s)."""
+    points, times = list(xy), list(t)
+    heading = xy[-1] - xy[-2]
+    for _ in range(3):  # straight on; along a wall; stopped by a corner
+        left = (budget - times[-1]) * speed
+        norm = float(np.linalg.norm(heading))
+        if left <= 1e-12 or norm <= 1e-12:
+            break
+        d = heading / norm
+        here = points[-1]
+        room = [
+            ((hi[i] if d[i] > 0 else lo[i]) - here[i]) / d[i] for i in range(2) if abs(d[i]) > 1e-12
+        ]
+        run = min([left, *room])
+        if run > 1e-12:
+            points.append(np.clip(here + run * d, lo, hi))
+            times.append(times[-1] + run / speed if run < left else budget)
+        heading = np.where(np.abs(points[-1] - lo) < 1e-12, np.maximum(d, 0.0), d)
+        heading = np.where(np.abs(points[-1] - hi) < 1e-12, np.minimum(heading, 0.0), heading)
+    return np.array(points), np.array(times)
