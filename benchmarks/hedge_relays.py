@@ -13,24 +13,51 @@ nor a relay (as ``relays = 0, refine = 0`` would fly; the refinement then starts
 another candidate, so this is a bound on what the relays buy, not the planner with
 ``relays = 0``). A relay or the refined plan can only lower the score: each is one more
 candidate. BLAS on one thread, the planner's default threads; about fifteen minutes.
+
+With ``--seeds S[,S...]`` it plans only the defaults with 20 static nodes, once with each
+refinement seed (``HedgePlanner(seed=S)``), and prints the flown score and its worst time:
+how much the search's outcome depends on its draws (about a minute a seed).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 from typing import Any
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--seeds", default=None, help="refinement seeds, comma-separated")
+    args = parser.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
     from fieldsense.config import Config
     from fieldsense.gp.prior import prior_from_config
     from fieldsense.planning.mission import place_static, problem, static_readings
-    from fieldsense.planning.planners.hedge import HedgePlanner, spoken
+    from fieldsense.planning.planners.hedge import (
+        HedgePlanner,
+        decision_times,
+        rivals_best,
+        spoken,
+    )
 
     threadpool_limits(1)
+    if args.seeds is not None:
+        cfg = Config()
+        prior = prior_from_config(cfg)
+        prior = prior.condition(static_readings(cfg, place_static(cfg, 20).poses))
+        prob = problem(cfg, prior)
+        times = decision_times(cfg.platform.budget_s, cfg.platform.decision_period_s)
+        for seed in (int(v) for v in args.seeds.split(",")):
+            cands = HedgePlanner(seed=seed).candidates(prob)
+            ratio = cands[0].curve[1:] / rivals_best(cands)[1:]
+            print(
+                f"defaults, 20 static nodes, seed {seed}: flies {spoken(cands[0].label)}, "
+                f"score {cands[0].score:.4f}, worst at {times[1 + int(ratio.argmax())]:g} s"
+            )
+        return
     cases: list[tuple[str, dict[str, Any], int]] = [
         ("defaults, 10 static nodes", {}, 10),
         ("defaults, 20 static nodes", {}, 20),

@@ -35,8 +35,7 @@ def _search(cfg: Config = CFG) -> tuple[Problem, Expected, _Search, np.ndarray]:
     expected = Expected(prob)
     times = decision_times(cfg.platform.budget_s, cfg.platform.decision_period_s)
     best = np.full(len(times), expected.rmse(prob.prior))  # any positive curve to beat
-    cells = int(expected.mask.sum())
-    return prob, expected, _Search(prob, expected.rmse, expected.gram, cells, times, best), times
+    return prob, expected, _Search(prob, expected, times, best), times
 
 
 def test_low_rank_curve_equals_conditioning_from_the_definition() -> None:
@@ -56,6 +55,7 @@ def test_low_rank_curve_equals_conditioning_from_the_definition() -> None:
     # the screened readings: every SCREEN-th of the plan's, noise variance / SCREEN
     full_t, full_r = plan.readings(prob.sensor, prob.rate)
     np.testing.assert_array_equal(t, full_t[::8])
+    np.testing.assert_array_equal(r.footprint.centres(), full_r[::8].footprint.centres())
     np.testing.assert_allclose(r.noise_var, full_r.noise_var[::8] / 8)
 
 
@@ -63,7 +63,8 @@ def test_a_move_scores_the_same_without_the_low_rank_evaluation() -> None:
     prob, expected, search, _ = _search()
     plan = search.flown(GreedyPlanner("entropy").plan(prob).path[:, :2], "entropy")
     cache, curve = search.states(plan)
-    generic = _Search(prob, expected.rmse, None, search.cells, search.times, search.best)
+    generic = _Search(prob, expected, search.times, search.best)
+    generic.gram = None  # condition as the other solvers do
     g_cache, g_curve = generic.states(plan)
     np.testing.assert_allclose(curve, g_curve, rtol=1e-10)
     move = (3.0, 2.0, np.array([0.2, -0.1]))
@@ -109,14 +110,15 @@ def test_refinement_only_lowers_its_objective_and_keeps_the_start() -> None:
     best = curve * 0.97  # a rival 3 % ahead everywhere: there is something to gain
     best[0] = curve[0]
     with ThreadPoolExecutor(2) as pool:
-        out = refine(prob, expected.rmse, expected.gram, search.cells, times, best, start, 40, pool)
-        again = refine(
-            prob, expected.rmse, expected.gram, search.cells, times, best, start, 40, pool
-        )
+        out = refine(prob, expected, times, best, start, 40, pool)
+        again = refine(prob, expected, times, best, start, 40, pool)
+        other = refine(prob, expected, times, best, start, 40, pool, seed=1)
     assert out.kept > 0
     assert out.end < out.start
     np.testing.assert_array_equal(out.plan.path, again.plan.path)  # seeded: reproducible
+    assert other.end < other.start
+    assert not np.array_equal(other.plan.path, out.plan.path)  # another seed, other moves
     np.testing.assert_array_equal(out.plan.path[0], start.path[0])
-    scorer = _Search(prob, expected.rmse, expected.gram, search.cells, times, best)
+    scorer = _Search(prob, expected, times, best)
     _, final = scorer.states(out.plan)
     assert out.end == pytest.approx(scorer.objective(final), rel=1e-12)

@@ -91,18 +91,20 @@ class Plan:
     planner: str
     note: str = ""
 
-    def sample_times(self, rate: float) -> Array:
-        """Reading times ``k / rate`` (s), ``k >= 1``, up to the end of the path."""
+    def sample_times(self, rate: float, every: int = 1) -> Array:
+        """Reading times ``k / rate`` (s), ``k >= 1``, up to the end of the path; with
+        ``every > 1``, every ``every``-th of them from the first."""
         n = int(np.floor(self.t[-1] * rate + 1e-9))
-        return np.arange(1, n + 1) / rate
+        return np.arange(1, n + 1, every) / rate
 
     def positions(self, times: Array) -> Array:
         """Positions ``(n, 3)`` (m) at ``times``, linear between waypoints."""
         return np.column_stack([np.interp(times, self.t, self.path[:, i]) for i in range(3)])
 
-    def readings(self, sensor: Sensor, rate: float) -> tuple[Array, Readings]:
-        """Reading times (s) and the readings along the path (no values)."""
-        times = self.sample_times(rate)
+    def readings(self, sensor: Sensor, rate: float, every: int = 1) -> tuple[Array, Readings]:
+        """Reading times (s) and the readings along the path (no values); with ``every >
+        1``, every ``every``-th of them from the first."""
+        times = self.sample_times(rate, every)
         xyz = self.positions(times)
         return times, observe(sensor, Poses(xyz, np.tile(NADIR, (len(times), 1))))
 

@@ -80,6 +80,7 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
+from fieldsense.planning.planners.refine import SEED as REFINE_SEED
 from fieldsense.planning.planners.refine import refine
 
 SCREEN = 8
@@ -211,6 +212,8 @@ class HedgePlanner:
     refine: int | None = None
     """Rounds of local search on the best candidate (:mod:`.refine`; ``None``: the
     problem's ``[planner] refine``; 0: none)."""
+    seed: int = REFINE_SEED
+    """The refinement's random seed (the plan is a function of the problem and this)."""
 
     def __post_init__(self) -> None:
         if self.horizon is not None and self.horizon < 1:
@@ -330,7 +333,9 @@ class HedgePlanner:
             refined = []
             if rounds > 0:
                 top = min(rivals + splices + relayed, key=lambda c: c.score)
-                refined = [_refined(problem, expected, times, best, top, rounds, pool, tick)]
+                refined = [
+                    _refined(problem, expected, times, best, top, rounds, pool, tick, self.seed)
+                ]
         if progress is not None:
             progress(total, total)
         everything = rivals + splices + relayed + refined
@@ -346,20 +351,11 @@ def _refined(
     rounds: int,
     pool: ThreadPoolExecutor,
     tick: Progress,
+    seed: int,
 ) -> Candidate:
-    """``top`` after ``rounds`` rounds of :func:`.refine.refine`, scored exactly."""
-    out = refine(
-        problem,
-        expected.rmse,
-        expected.gram,
-        int(expected.mask.sum()),
-        times,
-        best,
-        top.plan,
-        rounds,
-        pool,
-        lambda: tick(0, 0),
-    )
+    """``top`` after ``rounds`` rounds of :func:`.refine.refine` (moves drawn from ``seed``),
+    scored exactly."""
+    out = refine(problem, expected, times, best, top.plan, rounds, pool, lambda: tick(0, 0), seed)
     curve = expected.curve(out.plan, times, problem.prior, 0.0)
     label = f"{top.label}, refined ({out.kept} of {rounds} rounds kept)"
     return Candidate(out.plan, curve, label, worst_ratio(curve, best), refined=True)

@@ -38,18 +38,18 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor
 from dataclasses import dataclass, replace
 from functools import partial
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
-from fieldsense.geometry.poses import NADIR, Poses
 from fieldsense.gp.numerics import effective_noise
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.spectral import SpectralPosterior
 from fieldsense.planning.planners.base import Plan, Problem
-from fieldsense.sensing.readings import Readings, observe
+from fieldsense.sensing.readings import Readings
 
 SCREEN = 8
 """Moves are scored on every ``SCREEN``-th reading, with the noise variance / ``SCREEN``."""
@@ -78,32 +78,43 @@ class Refined:
     kept: int
 
 
+class Scorer(Protocol):
+    """The expected RMSE over the scored cells (``hedge.Expected`` is one)."""
+
+    mask: NDArray[np.bool_]
+    """The scored cells of the area's grid."""
+    gram: Array | None
+    """Their Gram matrix in the spectral basis (``None``: the prior is not spectral)."""
+
+    def rmse(self, post: Posterior) -> float:
+        """Expected RMSE (degC) over the scored cells under ``post``."""
+        ...
+
+
 Move = tuple[float, float, Array]
 """A move: its centre and half-width (s) and the displacement at the centre ``(2,)`` (m)."""
 
 
 def refine(
     problem: Problem,
-    rmse: Callable[[Posterior], float],
-    gram: Array | None,
-    cells: int,
+    scorer: Scorer,
     times: Array,
     best: Array,
     plan: Plan,
     iterations: int,
     pool: Executor,
     tick: Callable[[], None] | None = None,
+    seed: int = SEED,
 ) -> Refined:
-    """``plan`` after ``iterations`` rounds of ``BATCH`` moves (module docstring), scored
-    against the rivals' best ``best`` (degC, at ``times``, s) by ``rmse`` (expected RMSE of
-    a posterior over the ``cells`` scored cells, degC; ``gram``: their spectral Gram
-    matrix, if the prior is spectral); ``tick()`` after each round."""
-    search = _Search(problem, rmse, gram, cells, times, best)
+    """``plan`` after ``iterations`` rounds of ``BATCH`` moves drawn from ``seed`` (module
+    docstring), scored by ``scorer`` against the rivals' best ``best`` (degC, at ``times``,
+    s); ``tick()`` after each round."""
+    search = _Search(problem, scorer, times, best)
     path = search.flown(plan.path[:, :2], plan.planner)
     cache, curve = search.states(path)
     current = first = search.objective(curve)
     kept = 0
-    rng = np.random.default_rng(SEED)
+    rng = np.random.default_rng(seed)
     step = problem.platform.speed * problem.platform.decision_period_s
     for _ in range(iterations):
         worst = float(times[1 + int(np.argmax(curve[1:] / best[1:]))])
@@ -132,24 +143,14 @@ def refine(
 class _Search:
     """The refinement's problem: how a path is flown, screened and scored."""
 
-    def __init__(
-        self,
-        problem: Problem,
-        rmse: Callable[[Posterior], float],
-        gram: Array | None,
-        cells: int,
-        times: Array,
-        best: Array,
-    ) -> None:
-        self.problem, self.rmse, self.times, self.best = problem, rmse, times, best
-        self.cells = cells
+    def __init__(self, problem: Problem, scorer: Scorer, times: Array, best: Array) -> None:
+        self.problem, self.times, self.best = problem, times, best
+        self.rmse = scorer.rmse
+        self.cells = int(scorer.mask.sum())
         prior = problem.prior
         # the low-rank evaluation needs the weights' covariance and a known mean level
-        self.gram = (
-            gram
-            if isinstance(prior, SpectralPosterior) and prior.mean_std == 0 and gram is not None
-            else None
-        )
+        known = isinstance(prior, SpectralPosterior) and prior.mean_std == 0
+        self.gram = scorer.gram if known else None
         size = int(np.asarray(getattr(problem.prior, "sigma", np.zeros((1, 1)))).nbytes)
         room = max(1, CACHE_BYTES // max(size, 1))
         self.every = max(CACHE_EVERY, math.ceil(len(times) / room))
@@ -162,9 +163,7 @@ class _Search:
     def readings(self, path: Plan) -> tuple[Array, Readings]:
         """Every ``SCREEN``-th reading of ``path`` (noise variance / ``SCREEN``), and their
         times (s)."""
-        times = path.sample_times(self.problem.rate)[::SCREEN]
-        xyz = path.positions(times)
-        r = observe(self.problem.sensor, Poses(xyz, np.tile(NADIR, (len(times), 1))))
+        times, r = path.readings(self.problem.sensor, self.problem.rate, SCREEN)
         return times, replace(r, noise_var=r.noise_var / SCREEN)
 
     def states(
@@ -195,7 +194,7 @@ class _Search:
         """Expected RMSE after each batch of ``r`` from ``start`` to each of ``ends``."""
         if self.gram is not None and isinstance(post, SpectralPosterior):
             return _low_rank(post, self.gram, self.cells, r, start, ends)
-        return self._conditioned(post, self.rmse, r, start, ends)
+        return self._conditioned(post, r, start, ends)
 
     def objective(self, curve: Array) -> float:
         r = curve[1:] / self.best[1:]
@@ -229,20 +228,15 @@ class _Search:
                 return None
         return self.objective(out), bent, k0
 
-    @staticmethod
     def _conditioned(
-        post: Posterior,
-        rmse: Callable[[Posterior], float],
-        r: Readings,
-        start: int,
-        ends: NDArray[np.intp],
+        self, post: Posterior, r: Readings, start: int, ends: NDArray[np.intp]
     ) -> Iterator[float]:
         """Expected RMSE (degC) after each batch ``r[start:ends[0]], r[ends[0]:ends[1]],
         ...`` added to ``post``, by conditioning (any solver)."""
         for end in ends:
             if end > start:
                 post, start = post.condition(r[start:end]), int(end)
-            yield rmse(post)
+            yield self.rmse(post)
 
 
 CHUNK = 10
