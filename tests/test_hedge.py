@@ -18,6 +18,8 @@ from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.hedge import (
     RELAY_ROUND,
     RELAYS,
+    STARTS,
+    TIE,
     Candidate,
     Expected,
     HedgePlanner,
@@ -101,7 +103,8 @@ def test_the_flown_plan_has_the_smallest_worst_ratio_to_the_rivals_best(
     assert all(r.score >= 1.0 - 1e-12 for r in rivals)
     # [planner] horizon = 1 (SMALL's): no receding candidate (it would be greedy MI again)
     assert not any(c.label.startswith("receding") for c in cands)
-    assert cands[0].score == min(c.score for c in cands) <= min(r.score for r in rivals)
+    least, rival = min(c.score for c in cands), min(r.score for r in rivals)
+    assert least <= cands[0].score <= min(least + TIE, rival)
     assert worst_ratio(best, best) == 1.0
 
 
@@ -276,7 +279,7 @@ def test_relay_curves_are_exact(relayed: tuple[Problem, list[Candidate]]) -> Non
         dense = _dense_curve(RELAYED, c.plan, expected.mask)
         np.testing.assert_allclose(c.curve, dense, rtol=1e-4)
         assert c.score == pytest.approx(worst_ratio(c.curve, best))
-    assert cands[0].score == min(c.score for c in cands)
+    assert cands[0].score <= min(c.score for c in cands) + TIE
 
 
 def test_relays_off_and_out_of_range() -> None:
@@ -302,28 +305,35 @@ def test_labels_are_spoken_for_users() -> None:
     assert spoken("receding MI (H = 4)") == "receding MI (H = 4)"
 
 
-def test_the_refined_candidate_is_the_best_other_after_local_search(
+def test_the_refined_candidates_are_the_best_others_after_local_search(
     relayed: tuple[Problem, list[Candidate]],
 ) -> None:
     prob, cands = relayed
     refined = [c for c in cands if c.refined]
-    assert len(refined) == 1
-    r = refined[0]
-    others = [c for c in cands if not c.refined]
-    top = min(others, key=lambda c: c.score)
+    others = sorted([c for c in cands if not c.refined], key=lambda c: c.score)
+    tops = [c for c in others if math.isfinite(c.score)][:STARTS]
+    assert len(refined) == len(tops) == STARTS
     rounds = RELAYED.planner.refine
-    assert r.label.startswith(f"{top.label}, refined (")
-    assert r.label.endswith(f" of {rounds} rounds kept)")
-    # its curve is exact: the plan's readings from the prior, and the dense oracle
     expected = Expected(prob)
     times = decision_times(RELAYED.platform.budget_s, RELAYED.platform.decision_period_s)
-    np.testing.assert_allclose(r.curve, expected.curve(r.plan, times, prob.prior, 0.0))
-    np.testing.assert_allclose(r.curve, _dense_curve(RELAYED, r.plan, expected.mask), rtol=1e-4)
     best = np.min([c.curve for c in cands if c.label in ("mi", "entropy", "grid")], axis=0)
-    assert r.score == pytest.approx(worst_ratio(r.curve, best), rel=1e-12)
-    # the same start; flown only if no other candidate scores as well
-    np.testing.assert_array_equal(r.plan.path[0], top.plan.path[0])
-    assert (cands[0] is r) == (r.score < top.score)
+    by_label = [sorted(cs, key=lambda c: c.label) for cs in (refined, tops)]
+    for r, top in zip(*by_label, strict=True):
+        assert r.label.startswith(f"{top.label}, refined (")
+        assert r.label.endswith(f" of {rounds} rounds kept)")
+        # its curve is exact: the plan's readings from the prior, and the dense oracle
+        np.testing.assert_allclose(r.curve, expected.curve(r.plan, times, prob.prior, 0.0))
+        np.testing.assert_allclose(r.curve, _dense_curve(RELAYED, r.plan, expected.mask), rtol=1e-4)
+        assert r.score == pytest.approx(worst_ratio(r.curve, best), rel=1e-12)
+        np.testing.assert_array_equal(r.plan.path[0], top.plan.path[0])  # the same start
+    # flown: of the scores within TIE of the smallest (and not above the best rival's),
+    # the smallest mean ratio
+    least = min(c.score for c in cands)
+    rival = min(c.score for c in cands if c.label in ("mi", "entropy", "grid"))
+    near = [c for c in cands if c.score <= min(least + TIE, rival)]
+    mean = [float(np.mean(c.curve[1:] / best[1:])) for c in near]
+    assert cands[0] is near[int(np.argmin(mean))]
+    assert [c.score for c in cands[1:]] == sorted(c.score for c in cands[1:])
 
 
 def test_refinement_off_and_out_of_range() -> None:

@@ -6,18 +6,32 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from fieldsense.config import Config
+from fieldsense.geometry.poses import NADIR, Poses
 from fieldsense.gp.prior import prior_from_config
 from fieldsense.gp.spectral import SpectralPosterior
 from fieldsense.planning.mission import problem
-from fieldsense.planning.planners.base import Problem
+from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.hedge import Expected, decision_times
-from fieldsense.planning.planners.refine import _flown, _low_rank, _Search, refine
+from fieldsense.planning.planners.refine import (
+    KEEP,
+    SCREEN,
+    _Centres,
+    _Exact,
+    _flown,
+    _low_rank,
+    _Search,
+    _Weights,
+    refine,
+)
+from fieldsense.sensing.readings import Readings, observe
+from fieldsense.sensing.sensors import Footprint, InfraredSensor
 
 # tests/test_hedge.py's SPLICED setting: 2 x 2 m, 5 Hz, 8 s at 0.5 m/s, a strict score region
 CFG = Config().with_values(
@@ -30,6 +44,10 @@ CFG = Config().with_values(
 )
 
 
+DEFAULT = Config()
+"""The default study's arena, sensor and 120 s flight, without static nodes."""
+
+
 def _search(cfg: Config = CFG) -> tuple[Problem, Expected, _Search, np.ndarray]:
     prob = problem(cfg, prior_from_config(cfg))
     expected = Expected(prob)
@@ -38,45 +56,131 @@ def _search(cfg: Config = CFG) -> tuple[Problem, Expected, _Search, np.ndarray]:
     return prob, expected, _Search(prob, expected, times, best), times
 
 
-def test_low_rank_curve_equals_conditioning_from_the_definition() -> None:
+def _readings(search: _Search, plan: Plan) -> tuple[np.ndarray, Readings]:
+    """The screened readings of ``plan`` with their footprints (what the template stands
+    for)."""
+    t, r = plan.readings(search.problem.sensor, search.problem.rate, SCREEN)
+    return t, replace(r, noise_var=r.noise_var / SCREEN)
+
+
+def test_template_features_equal_the_basis_features_of_the_footprints() -> None:
+    prob, _, search, _ = _search()
+    assert search.template is not None
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(0.3, 1.7, (50, 2))
+    poses = Poses(np.column_stack([centres, np.full(50, 1.8)]), np.tile(NADIR, (50, 1)))
+    fp = observe(prob.sensor, poses).footprint
+    assert isinstance(prob.prior, SpectralPosterior)
+    basis = prob.prior.basis
+    # oracle: the basis' own features, summed over each footprint's quadrature points
+    np.testing.assert_allclose(
+        search.template.features(basis, centres), basis.features(fp), rtol=0, atol=1e-12
+    )
+    assert search.template.features(basis, np.zeros((0, 2))).shape == (0, basis.size)
+
+
+class _Tilted(InfraredSensor):
+    """An infrared sensor whose quadrature weights lean with x: no footprint template."""
+
+    def footprint(self, poses: Poses) -> Footprint:
+        fp = super().footprint(poses)
+        w = fp.weights * (1.0 + 0.1 * fp.points[..., 0])
+        return Footprint(fp.points, w / w.sum(axis=1, keepdims=True))
+
+
+def test_a_footprint_that_is_not_one_pattern_moved_is_read_whole() -> None:
     prob, expected, search, times = _search()
+    tilted = replace(prob, sensor=_Tilted())
+    other = _Search(tilted, expected, times, search.best)
+    assert other.template is None
+    plan = other.flown(GreedyPlanner("mi").plan(prob).path[:, :2], "mi")
+    _, r = other.readings(plan)
+    assert isinstance(r, Readings)
+    # and its curve is the directions' curve of those footprints (the tilted weights)
+    _, curve = other.states(plan)
+    t, whole = plan.readings(tilted.sensor, tilted.rate, SCREEN)
+    whole = replace(whole, noise_var=whole.noise_var / SCREEN)
+    ends = np.searchsorted(t, times[1:] + 1e-9)
+    root = other.root
+    assert isinstance(root, _Weights)
+    np.testing.assert_allclose(curve[1:], [p.rmse() for p in root.walk(whole, ends)], rtol=1e-12)
+
+
+def test_screened_readings_are_every_eighth_with_an_eighth_of_the_noise() -> None:
+    prob, _, search, _ = _search()
+    plan = search.flown(GreedyPlanner("mi").plan(prob).path[:, :2], "mi")
+    t, r = search.readings(plan)
+    assert isinstance(r, _Centres)
+    full_t, full_r = plan.readings(prob.sensor, prob.rate)
+    np.testing.assert_array_equal(t, full_t[::8])
+    np.testing.assert_allclose(r.centres, full_r[::8].footprint.centres(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r.noise_var, full_r.noise_var[::8] / 8)
+    after, rest = search.readings(plan, 3.0)
+    assert isinstance(rest, _Centres)
+    np.testing.assert_array_equal(after, t[t > 3.0])
+    np.testing.assert_array_equal(rest.centres, r.centres[t > 3.0])
+
+
+def test_low_rank_curve_equals_the_posterior_in_the_directions_from_the_definition() -> None:
+    prob, _, search, times = _search()
     plan = search.flown(GreedyPlanner("mi").plan(prob).path[:, :2], "mi")
     t, r = search.readings(plan)
     ends = np.searchsorted(t, times[1:] + 1e-9)
-    assert isinstance(prob.prior, SpectralPosterior)
-    assert search.gram is not None
-    fast = np.array(list(_low_rank(prob.prior, search.gram, search.cells, r, 0, ends)))
+    root = search.root
+    assert isinstance(root, _Weights)
+    fast = np.array(list(_low_rank(root, r, ends)))
+    walked = np.array([p.rmse() for p in root.walk(r, ends)])
+    # oracle: the information form in the directions, z ~ N(0, I) a priori, for each prefix
+    h, noise = root.d.features(r), root.d.noise(r)
+    slow = []
+    for end in ends:
+        g = h[:end]
+        cov = np.linalg.inv(np.eye(len(root.sigma)) + g.T @ (g / noise[:end, None]))
+        slow.append(math.sqrt(root.d.lam @ np.diag(cov) + root.d.tail))
+    np.testing.assert_allclose(fast, slow, rtol=1e-10)
+    np.testing.assert_allclose(walked, slow, rtol=1e-10)
+
+
+def test_scored_directions_give_the_solvers_curve_to_their_truncation() -> None:
+    prob, expected, search, times = _search(DEFAULT)
+    root = search.root
+    assert isinstance(root, _Weights)
+    # the dropped directions carry at most KEEP of the prior's scored mean variance
+    prior_var = expected.rmse(prob.prior) ** 2
+    assert root.d.tail <= KEEP * prior_var * (1 + 1e-9)
+    assert root.rmse() == pytest.approx(expected.rmse(prob.prior), rel=1e-12)
+    plan = search.flown(GreedyPlanner("entropy").plan(prob).path[:, :2], "entropy")
+    _, curve = search.states(plan)
     # oracle: the solver's own update, batch by batch, and the mean variance over the cells
+    t, r = _readings(search, plan)
+    ends = np.searchsorted(t, times[1:] + 1e-9)
     post, start, slow = prob.prior, 0, []
     for end in ends:
         post, start = post.condition(r[start:end]), int(end)
-        slow.append(math.sqrt(post.mean_variance(prob.area, expected.mask)))
-    np.testing.assert_allclose(fast, slow, rtol=1e-10)
-    # the screened readings: every SCREEN-th of the plan's, noise variance / SCREEN
-    full_t, full_r = plan.readings(prob.sensor, prob.rate)
-    np.testing.assert_array_equal(t, full_t[::8])
-    np.testing.assert_array_equal(r.footprint.centres(), full_r[::8].footprint.centres())
-    np.testing.assert_allclose(r.noise_var, full_r.noise_var[::8] / 8)
+        slow.append(math.sqrt(post.mean_variance(prob.area, expected.mask, expected.gram)))
+    # measured 3.5e-5 at the end of the default 120 s flight (KEEP = 1e-7)
+    np.testing.assert_allclose(curve[1:], slow, rtol=2e-4)
 
 
-def test_a_move_scores_the_same_without_the_low_rank_evaluation() -> None:
+def test_a_move_scores_the_same_from_its_cache_as_from_the_prior() -> None:
     prob, expected, search, _ = _search()
     plan = search.flown(GreedyPlanner("entropy").plan(prob).path[:, :2], "entropy")
     cache, curve = search.states(plan)
-    generic = _Search(prob, expected, search.times, search.best)
-    generic.gram = None  # condition as the other solvers do
-    g_cache, g_curve = generic.states(plan)
-    np.testing.assert_allclose(curve, g_curve, rtol=1e-10)
     move = (3.0, 2.0, np.array([0.2, -0.1]))
     a = search.bent(plan, cache, curve, math.inf, move)
-    b = generic.bent(plan, g_cache, g_curve, math.inf, move)
     assert a is not None
-    assert b is not None
-    assert a[0] == pytest.approx(b[0], rel=1e-10)
-    np.testing.assert_array_equal(a[1].path, b[1].path)
-    # the curve from the move's cached posterior on equals the bent path's from the prior
     _, whole = search.states(a[1])
     assert a[0] == pytest.approx(search.objective(whole), rel=1e-10)
+    # any solver: conditioning on the footprints, the same move and path, the same score
+    generic = _Search(prob, expected, search.times, search.best)
+    generic.root, generic.template = _Exact(prob.prior, expected), None
+    g_cache, g_curve = generic.states(plan)
+    b = generic.bent(plan, g_cache, g_curve, math.inf, move)
+    assert b is not None
+    np.testing.assert_array_equal(a[1].path, b[1].path)
+    _, g_whole = generic.states(b[1])
+    assert b[0] == pytest.approx(generic.objective(g_whole), rel=1e-10)
+    assert a[0] == pytest.approx(b[0], rel=1e-4)  # the directions' truncation
     # a move is abandoned once its curve is over the objective it has to beat
     assert search.bent(plan, cache, curve, 1e-6, move) is None
 

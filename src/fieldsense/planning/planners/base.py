@@ -91,20 +91,25 @@ class Plan:
     planner: str
     note: str = ""
 
-    def sample_times(self, rate: float, every: int = 1) -> Array:
+    def sample_times(self, rate: float, every: int = 1, after: float | None = None) -> Array:
         """Reading times ``k / rate`` (s), ``k >= 1``, up to the end of the path; with
-        ``every > 1``, every ``every``-th of them from the first."""
+        ``every > 1``, every ``every``-th of them from the first; with ``after``, only those
+        later than ``after`` (s)."""
         n = int(np.floor(self.t[-1] * rate + 1e-9))
-        return np.arange(1, n + 1, every) / rate
+        times = np.arange(1, n + 1, every) / rate
+        return times if after is None else times[times > after + 1e-9]
 
     def positions(self, times: Array) -> Array:
         """Positions ``(n, 3)`` (m) at ``times``, linear between waypoints."""
         return np.column_stack([np.interp(times, self.t, self.path[:, i]) for i in range(3)])
 
-    def readings(self, sensor: Sensor, rate: float, every: int = 1) -> tuple[Array, Readings]:
+    def readings(
+        self, sensor: Sensor, rate: float, every: int = 1, after: float | None = None
+    ) -> tuple[Array, Readings]:
         """Reading times (s) and the readings along the path (no values); with ``every >
-        1``, every ``every``-th of them from the first."""
-        times = self.sample_times(rate, every)
+        1``, every ``every``-th of them from the first; with ``after``, only those later
+        than ``after`` (s)."""
+        times = self.sample_times(rate, every, after)
         xyz = self.positions(times)
         return times, observe(sensor, Poses(xyz, np.tile(NADIR, (len(times), 1))))
 

@@ -15,13 +15,16 @@ time ``T`` (``SWITCHES``: 30 %, 40 %, ..., 90 % of the budget), then, from where
 the grid planner's lawnmower over the bounding box of the scored cells whose posterior
 variance at ``T`` still exceeds a fraction ``f`` (``FRACTIONS``) of the prior's largest
 there (``f = 0``: the whole scored region), on the densest lattice the remaining budget
-allows: a budget-aware coverage of what is left. Of all candidates it flies the one with
-the smallest worst ratio to the rivals' best,
+allows: a budget-aware coverage of what is left. The ``STARTS`` best candidates are then
+refined (:mod:`.refine`: a local search on their waypoints), and of all candidates it flies
+the one with the smallest worst ratio to the rivals' best,
 
     score = max_{t > 0} e(t) / b(t)                                  (1: never behind),
 
-ties to the first in the order greedy MI, entropy, grid, receding MI, then the splices by
-base, switch time and ``f``, then the relays.
+where scores within ``TIE`` of the smallest (and not above the best rival's) count as equal
+and the smallest mean ratio ``mean_{t > 0} e(t) / b(t)`` decides among them; remaining ties
+go to the first in the order greedy MI, entropy, grid, receding MI, then the splices by
+base, switch time and ``f``, then the relays, then the refined plans.
 
 *Relays* (``RELAYS``, the first ``[planner] relays`` of them; with receding MI only) hand
 the flight from one greedy rule to another: greedy MI up to a switch (a quarter to a third
@@ -109,6 +112,16 @@ receding-horizon MI to the end of the budget."""
 RELAY_ROUND = 2
 """Relays planned together; a round's relays are abandoned once behind the best candidate
 of the rounds before (and of the rivals and splices)."""
+TIE = 1e-3
+"""Scores within this of the smallest (and no larger than the best rival's) are ties, broken
+by the smallest mean ratio to the rivals' best over the flight: the plan most ahead on
+average. The expected RMSE is the study's mean RMSE over fields only to within 1-3 %
+(Jensen's gap, which differs from plan to plan), so smaller differences of score decide
+nothing."""
+STARTS = 2
+"""The best candidates refined (:mod:`.refine`), each with ``[planner] refine`` rounds: the
+search's outcome depends on where it starts (a greedy path is a discontinuous function of
+its criterion), and the second best often refines to the better plan."""
 
 
 @dataclass
@@ -279,7 +292,7 @@ class HedgePlanner:
         total = len(greedy) * (len(times) - 1) + 1
         total += sum(len(times) - 1 - int(np.searchsorted(times, t1 - 1e-9)) for t1, _ in relays)
         rounds = problem.planner.refine if self.refine is None else self.refine
-        total += rounds
+        total += STARTS * rounds
         count = [0]
         lock = threading.Lock()
 
@@ -332,14 +345,19 @@ class HedgePlanner:
                 bound = min([bound] + [c.score for c in done])
             refined = []
             if rounds > 0:
-                top = min(rivals + splices + relayed, key=lambda c: c.score)
+                ranked = sorted(rivals + splices + relayed, key=lambda c: c.score)
                 refined = [
                     _refined(problem, expected, times, best, top, rounds, pool, tick, self.seed)
+                    for top in [c for c in ranked if math.isfinite(c.score)][:STARTS]
                 ]
         if progress is not None:
             progress(total, total)
-        everything = rivals + splices + relayed + refined
-        return sorted(everything, key=lambda c: c.score)  # stable: ties keep the order
+        ranked = sorted(rivals + splices + relayed + refined, key=lambda c: c.score)  # stable
+        # never above the best rival's score: the flown plan is at worst that rival
+        cap = min(ranked[0].score + TIE, min(c.score for c in rivals))
+        near = [c for c in ranked if c.score <= cap]
+        chosen = min(near, key=lambda c: float(np.mean(c.curve[1:] / best[1:])))
+        return [chosen] + [c for c in ranked if c is not chosen]
 
 
 def _refined(

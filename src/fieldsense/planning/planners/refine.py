@@ -6,7 +6,7 @@ criterion, so their scores (``max_t e(t) / b(t)``, the expected RMSE over the ri
 pointwise best) scatter: relays whose switches are one decision apart score anywhere from
 1.02 to 2.3 on the defaults (``benchmarks/hedge_switches.py --relays --step 2``). The
 expected RMSE of a *fixed* path, though, moves little when the path moves a little. So the
-best candidate is refined directly, by a seeded local search on its waypoints:
+best candidates are refined directly, each by a seeded local search on its waypoints:
 
 1. A *move* bends the path around a time ``t_c`` (uniform over the flight up to the current
    worst time, where a change can lower it): the waypoints within ``w`` of ``t_c``
@@ -29,6 +29,16 @@ the move (every ``CACHE_EVERY`` decisions, within ``CACHE_BYTES``), and abandone
 as ``r(t)`` exceeds the current ``J`` (which they could then not beat). The refined plan is then
 evaluated exactly, and it is a candidate like the others: flown only where its exact score
 is the best.
+
+Under a spectral prior of known mean (the default) the screening works in the few
+directions of the weights that carry the scored variance (:class:`_Directions`: 297 of 784
+on the defaults, all but ``KEEP`` of the prior's scored mean variance; the curve is the
+solver's to 4e-5), a reading's features follow from its centre alone where the footprint
+is one pattern moved (:class:`_Template`: nadir readings at one height over flat ground,
+checked), and the readings of ``CHUNK`` decisions are added with one Cholesky factor
+(:func:`_updates`). On the default study's 120 s flight a move then costs about 6 ms,
+against 37 ms in the weights' full covariance with each footprint's quadrature. Other
+priors condition their own posterior (:class:`_Exact`).
 """
 
 from __future__ import annotations
@@ -45,11 +55,12 @@ from numpy.typing import NDArray
 from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
+from fieldsense.geometry.poses import NADIR, Poses
 from fieldsense.gp.numerics import effective_noise
 from fieldsense.gp.posterior import Posterior
-from fieldsense.gp.spectral import SpectralPosterior
+from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
 from fieldsense.planning.planners.base import Plan, Problem
-from fieldsense.sensing.readings import Readings
+from fieldsense.sensing.readings import Readings, observe
 
 SCREEN = 8
 """Moves are scored on every ``SCREEN``-th reading, with the noise variance / ``SCREEN``."""
@@ -59,13 +70,16 @@ WINDOW = 10
 """Largest half-width of a move, in decision periods."""
 EXCESS = 0.05
 """Weight of the mean excess over the rivals' best in the objective."""
-CACHE_EVERY = 10
+CACHE_EVERY = 1
 """The current path's posterior is cached every this many decisions (or more sparsely, to
 keep within ``CACHE_BYTES``): a move is scored from the last cached one before it."""
 CACHE_BYTES = 256 * 2**20
 """At most this much memory for the cached posteriors of the current path."""
 SEED = 0
 """The moves' random seed: the refined plan is a function of the problem alone."""
+KEEP = 1e-7
+"""Under a spectral prior of known mean, moves are scored in the directions of the weights
+that carry all but this share of the prior's mean variance over the scored cells."""
 
 
 @dataclass(frozen=True)
@@ -145,14 +159,19 @@ class _Search:
 
     def __init__(self, problem: Problem, scorer: Scorer, times: Array, best: Array) -> None:
         self.problem, self.times, self.best = problem, times, best
-        self.rmse = scorer.rmse
-        self.cells = int(scorer.mask.sum())
         prior = problem.prior
-        # the low-rank evaluation needs the weights' covariance and a known mean level
+        # the scored directions need the weights' covariance and a known mean level
         known = isinstance(prior, SpectralPosterior) and prior.mean_std == 0
-        self.gram = scorer.gram if known else None
-        size = int(np.asarray(getattr(problem.prior, "sigma", np.zeros((1, 1)))).nbytes)
-        room = max(1, CACHE_BYTES // max(size, 1))
+        self.root: _Weights | _Exact
+        if known and scorer.gram is not None:
+            assert isinstance(prior, SpectralPosterior)
+            self.root = _Weights.prior(prior, scorer.gram, int(scorer.mask.sum()))
+        else:
+            self.root = _Exact(prior, scorer)
+        self.template = (
+            _Template.of(problem, self.root.d.basis) if isinstance(self.root, _Weights) else None
+        )
+        room = max(1, CACHE_BYTES // max(self.root.nbytes, 1))
         self.every = max(CACHE_EVERY, math.ceil(len(times) / room))
 
     def flown(self, points: Array, name: str) -> Plan:
@@ -160,48 +179,44 @@ class _Search:
         lo, hi = self.problem.area.bounds(region=True)
         return _flown(points, lo, hi, p.speed, p.budget_s, p.height, name)
 
-    def readings(self, path: Plan) -> tuple[Array, Readings]:
+    def readings(self, path: Plan, after: float | None = None) -> tuple[Array, _Screened]:
         """Every ``SCREEN``-th reading of ``path`` (noise variance / ``SCREEN``), and their
-        times (s)."""
-        times, r = path.readings(self.problem.sensor, self.problem.rate, SCREEN)
+        times (s); with ``after``, only those later than ``after`` (s). Where the footprint
+        is one pattern moved (:class:`_Template`), only their centres."""
+        if self.template is not None:
+            times = path.sample_times(self.problem.rate, SCREEN, after)
+            centres = path.positions(times)[:, :2]
+            noise = np.full(len(times), self.template.noise_var / SCREEN)
+            return times, _Centres(centres, noise, self.template)
+        times, r = path.readings(self.problem.sensor, self.problem.rate, SCREEN, after)
         return times, replace(r, noise_var=r.noise_var / SCREEN)
 
     def states(
-        self, path: Plan, since: tuple[int, dict[int, Posterior], Array] | None = None
-    ) -> tuple[dict[int, Posterior], Array]:
+        self, path: Plan, since: tuple[int, dict[int, _State], Array] | None = None
+    ) -> tuple[dict[int, _State], Array]:
         """The screened curve of ``path`` and its posterior at every ``every``-th time;
         ``since = (k0, cache, curve)``: those of a path it equals up to ``times[k0]`` (``k0``
         a multiple of ``every``), kept up to there."""
-        t, r = self.readings(path)
         k0, cache, curve = since if since is not None else (0, {}, np.empty(len(self.times)))
-        cache = {k: v for k, v in cache.items() if k <= k0} or {0: self.problem.prior}
+        cache = {k: v for k, v in cache.items() if k <= k0} or {0: self.root}
         curve = curve.copy()
-        post = cache[k0]
-        curve[k0] = self.rmse(post)
-        ends = np.searchsorted(t, self.times + 1e-9)
-        for k in range(k0, len(self.times) - 1, self.every):
-            stop = min(k + self.every, len(self.times) - 1)
-            curve[k + 1 : stop + 1] = list(
-                self._tail(post, r, int(ends[k]), ends[k + 1 : stop + 1])
-            )
-            post = post.condition(r[int(ends[k]) : int(ends[stop])])
-            cache[stop] = post
+        curve[k0] = cache[k0].rmse()
+        t, r = self.readings(path, float(self.times[k0]))
+        last = len(self.times) - 1
+        ends = np.searchsorted(t, self.times[k0 + 1 :] + 1e-9)
+        walked: Iterator[_State] = cache[k0].walk(r, ends)
+        for k, post in enumerate(walked, start=k0 + 1):
+            curve[k] = post.rmse()
+            if k % self.every == 0 or k == last:
+                cache[k] = post
         return cache, curve
-
-    def _tail(
-        self, post: Posterior, r: Readings, start: int, ends: NDArray[np.intp]
-    ) -> Iterator[float]:
-        """Expected RMSE after each batch of ``r`` from ``start`` to each of ``ends``."""
-        if self.gram is not None and isinstance(post, SpectralPosterior):
-            return _low_rank(post, self.gram, self.cells, r, start, ends)
-        return self._conditioned(post, r, start, ends)
 
     def objective(self, curve: Array) -> float:
         r = curve[1:] / self.best[1:]
         return float(np.max(r) + EXCESS * np.mean(np.maximum(r - 1.0, 0.0)))
 
     def bent(
-        self, path: Plan, cache: dict[int, Posterior], curve: Array, limit: float, move: Move
+        self, path: Plan, cache: dict[int, _State], curve: Array, limit: float, move: Move
     ) -> tuple[float, Plan, int] | None:
         """``path`` bent by ``move``, its objective and the index of the last decision time
         (a multiple of ``every``) up to which it is ``path``; ``None`` once its curve is over
@@ -217,86 +232,291 @@ class _Search:
         same = float(path.t[moved[0] - 1])
         k0 = int(np.searchsorted(self.times, same + 1e-9)) - 1
         k0 -= k0 % self.every
-        t, r = self.readings(bent)
-        start = int(np.searchsorted(t, self.times[k0] + 1e-9))
+        t, r = self.readings(bent, float(self.times[k0]))
         ends = np.searchsorted(t, self.times[k0 + 1 :] + 1e-9)
         out = curve.copy()
-        post = cache[k0]
-        for i, value in enumerate(self._tail(post, r, start, ends)):
+        for i, value in enumerate(_tail(cache[k0], r, ends)):
             out[k0 + 1 + i] = value
             if value > limit * self.best[k0 + 1 + i]:
                 return None
         return self.objective(out), bent, k0
 
-    def _conditioned(
-        self, post: Posterior, r: Readings, start: int, ends: NDArray[np.intp]
-    ) -> Iterator[float]:
-        """Expected RMSE (degC) after each batch ``r[start:ends[0]], r[ends[0]:ends[1]],
-        ...`` added to ``post``, by conditioning (any solver)."""
-        for end in ends:
-            if end > start:
-                post, start = post.condition(r[start:end]), int(end)
-            yield self.rmse(post)
 
+@dataclass(frozen=True)
+class _Exact:
+    """A posterior of any solver, scored by the planner's own scorer."""
 
-CHUNK = 10
-"""Decisions whose readings' products with ``Sigma_0`` and ``W`` are formed together."""
+    post: Posterior
+    scorer: Scorer
 
+    @property
+    def nbytes(self) -> int:
+        # the dense solvers' screened posteriors are small; the spectral one's is M x M
+        return int(np.asarray(getattr(self.post, "sigma", np.zeros((1, 1)))).nbytes)
 
-def _low_rank(
-    post: SpectralPosterior,
-    gram: Array,
-    cells: int,
-    r: Readings,
-    start: int,
-    ends: NDArray[np.intp],
-) -> Iterator[float]:
-    """Expected RMSE (degC) after each batch ``r[start:ends[0]], r[ends[0]:ends[1]], ...``
-    added to ``post`` (a spectral posterior of known mean), over the ``cells`` scored cells
-    whose Gram matrix is ``gram`` (``W``).
-
-    ``post``'s weight covariance ``Sigma_0`` is kept and each batch's update stacked beside
-    it, ``Sigma = Sigma_0 - V V'``: a batch ``H`` (whitened features, noise ``R``) has ``B =
-    Sigma H' = Sigma_0 H' - V (V' H')``, ``S = H B + R = L L'``, and adds ``B L^-T`` to
-    ``V``; the mean variance ``vdot(Sigma, W) / cells`` drops by ``sum(V_b o W V_b) /
-    cells`` (``V_b`` the batch's columns). The products with ``Sigma_0`` and ``W`` are formed
-    ``CHUNK`` decisions at a time (a move's curve is usually abandoned before its end), so a
-    batch costs ``O(M n_V)`` beyond them, not the ``O(M^2)`` of a full update. The same
-    noise as :meth:`SpectralPosterior.condition` (the nugget and the solver's floor).
-    """
-    sigma0 = post.sigma
-    var = float(np.vdot(sigma0, gram)) / cells
-    total = int(ends[-1]) - start if len(ends) else 0
-    m = sigma0.shape[0]
-    v = np.empty((m, max(total, 1)))  # V, then W V: the updates so far
-    wv = np.empty((m, max(total, 1)))
-    used = 0
-    noise = effective_noise(r.noise_var, post.model.nugget, post.noise_floor())
-    for c0 in range(0, len(ends), CHUNK):
-        lo = start if c0 == 0 else int(ends[c0 - 1])
-        hi = int(ends[min(c0 + CHUNK, len(ends)) - 1])
-        h = post.basis.features(r.footprint[lo:hi]) if hi > lo else np.zeros((0, m))
-        p0 = sigma0 @ h.T  # Sigma_0 H'
-        q0 = gram @ p0  # W Sigma_0 H'
-        a = lo
-        for end in ends[c0 : c0 + CHUNK]:
-            b = int(end)
+    def walk(self, r: _Screened, ends: NDArray[np.intp]) -> Iterator[_Exact]:
+        """The posterior after each batch ``r[:ends[0]], r[ends[0]:ends[1]], ...``."""
+        assert isinstance(r, Readings)  # only spectral priors' readings are centres
+        post, a = self.post, 0
+        for b in ends:
             if b > a:
-                hb = h[a - lo : b - lo]
-                g = v[:, :used].T @ hb.T  # V' H'
-                bb = p0[:, a - lo : b - lo] - v[:, :used] @ g
-                wb = q0[:, a - lo : b - lo] - wv[:, :used] @ g
-                s = hb @ bb
-                s[np.diag_indices_from(s)] += noise[a:b]
-                low = np.linalg.cholesky(s)
-                vb = solve_triangular(low, bb.T, lower=True).T
-                wvb = solve_triangular(low, wb.T, lower=True).T
-                v[:, used : used + b - a] = vb
-                wv[:, used : used + b - a] = wvb
-                used += b - a
-                var -= float(np.sum(vb * wvb)) / cells
-                a = b
-            yield math.sqrt(max(var, 0.0))
+                post, a = post.condition(r[a:b]), int(b)
+            yield _Exact(post, self.scorer)
+
+    def rmse(self) -> float:
+        return self.scorer.rmse(self.post)
+
+
+@dataclass(frozen=True)
+class _Template:
+    """The footprint of a nadir reading at the platform's height, as offsets from its
+    centre: the same for every reading over flat ground, so that a reading's features follow
+    from its centre's (:meth:`features`) without its quadrature points.
+
+    With ``theta = pi (x - c + L) / (2 L)`` and ``psi = pi delta / (2 L)`` per axis, the sine
+    factor of a point offset by ``delta`` is ``sin(j (theta + psi)) = sin(j theta) cos(j psi)
+    + cos(j theta) sin(j psi)``: the quadrature sum of the offsets is four ``J_x x J_y``
+    matrices (``P, Q, R, S`` of the cosines and sines of each axis), computed once.
+    """
+
+    sums: tuple[Array, Array, Array, Array]
+    """``P, Q, R, S`` ``(J_x, J_y)`` (:func:`_sums`)."""
+    span: Array
+    """``(2, 2)``: the lowest and highest offsets of the quadrature points (m)."""
+    noise_var: float
+    """A reading's noise variance (degC^2)."""
+
+    @classmethod
+    def of(cls, problem: Problem, basis: SpectralBasis) -> _Template | None:
+        """The template of ``problem``'s sensor at its platform's height in ``basis``, if the
+        readings at the flight region's corners and centre have the same offsets (to 1e-12
+        m), weights and noise; ``None`` otherwise."""
+        lo, hi = problem.area.bounds(region=True)
+        xy = np.array([lo, hi, [lo[0], hi[1]], [hi[0], lo[1]], 0.5 * (lo + hi)])
+        z = np.full((len(xy), 1), problem.platform.height)
+        r = observe(problem.sensor, Poses(np.hstack([xy, z]), np.tile(NADIR, (len(xy), 1))))
+        fp = r.footprint
+        offsets = fp.points - xy[:, None, :]
+        same = (
+            np.allclose(offsets, offsets[:1], rtol=0.0, atol=1e-12)
+            and np.allclose(fp.weights, fp.weights[:1], rtol=0.0, atol=1e-15)
+            and np.all(r.noise_var == r.noise_var[0])
+        )
+        if not same:
+            return None
+        inside = offsets[0][fp.weights[0] > 0]
+        span = np.vstack([inside.min(axis=0), inside.max(axis=0)])
+        return cls(_sums(basis, offsets[0], fp.weights[0]), span, float(r.noise_var[0]))
+
+    def features(self, basis: SpectralBasis, centres: Array) -> Array:
+        """Whitened features ``(n, M)`` of readings centred at ``centres`` ``(n, 2)`` (m), as
+        :meth:`SpectralBasis.features` gives them for the readings' footprints."""
+        n = len(centres)
+        jx, jy = basis.modes
+        if n == 0:
+            return np.zeros((0, jx * jy))
+        basis.check_inside(np.vstack([centres.min(axis=0), centres.max(axis=0)]) + self.span)
+        sx, cx = _trig(basis, centres[:, 0], 0)
+        sy, cy = _trig(basis, centres[:, 1], 1)
+        p, q, r, s = self.sums
+        h = sx[:, :, None] * (sy[:, None, :] * p + cy[:, None, :] * q)
+        h += cx[:, :, None] * (sy[:, None, :] * r + cy[:, None, :] * s)
+        return h.reshape(n, jx * jy)
+
+
+def _sums(
+    basis: SpectralBasis, offsets: Array, weights: Array
+) -> tuple[Array, Array, Array, Array]:
+    """``P, Q, R, S`` ``(J_x, J_y)``: the sums over the quadrature offsets ``(q, 2)`` (m),
+    weighted by ``weights``, of ``cos cos, cos sin, sin cos, sin sin`` of ``j psi``, times
+    the whitening scales and ``1 / sqrt(L_x L_y)``."""
+    cpx, spx = _offset_trig(basis, offsets[:, 0], 0)
+    cpy, spy = _offset_trig(basis, offsets[:, 1], 1)
+    w = weights[:, None]
+    scale = basis.scale.reshape(basis.modes) / math.sqrt(float(np.prod(basis.half_width)))
+    return (
+        scale * ((cpx * w).T @ cpy),
+        scale * ((cpx * w).T @ spy),
+        scale * ((spx * w).T @ cpy),
+        scale * ((spx * w).T @ spy),
+    )
+
+
+def _trig(basis: SpectralBasis, coord: Array, dim: int) -> tuple[Array, Array]:
+    """``sin(j theta), cos(j theta)`` ``(n, J)`` of the basis' axis ``dim`` at ``coord``."""
+    lw = float(basis.half_width[dim])
+    theta = np.pi * (coord - basis.centre[dim] + lw) / (2 * lw)
+    jt = np.outer(theta, np.arange(1, basis.modes[dim] + 1))
+    return np.sin(jt), np.cos(jt)
+
+
+def _offset_trig(basis: SpectralBasis, delta: Array, dim: int) -> tuple[Array, Array]:
+    """``cos(j psi), sin(j psi)`` ``(q, J)``, ``psi = pi delta / (2 L)``, of offsets
+    ``delta`` along the basis' axis ``dim``."""
+    psi = np.pi * delta / (2 * float(basis.half_width[dim]))
+    jp = np.outer(psi, np.arange(1, basis.modes[dim] + 1))
+    return np.cos(jp), np.sin(jp)
+
+
+@dataclass(frozen=True)
+class _Centres:
+    """Screened readings by their centres (m), where the footprint is a template's."""
+
+    centres: Array
+    noise_var: Array
+    template: _Template
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+    def __getitem__(self, index: slice) -> _Centres:
+        return _Centres(self.centres[index], self.noise_var[index], self.template)
+
+
+_Screened = Readings | _Centres
+"""Screened readings: whole, or by their centres."""
+
+
+@dataclass(frozen=True)
+class _Directions:
+    """A spectral prior's weights in the directions that carry its mean variance over the
+    scored cells: ``w = T z``, ``z ~ N(0, I_k)``.
+
+    With ``Sigma_p = A A'`` (``A = U Lambda^1/2``, its eigendecomposition) and the scored
+    cells' Gram matrix ``W``, the mean variance is ``tr(A' W A) / cells``; the eigenvectors
+    ``E`` of ``A' W A / cells`` with the largest eigenvalues ``lam``, all but ``KEEP`` of
+    their sum, give ``T = A E_k``. A reading of whitened features ``h`` reads ``(h T) z``,
+    the dropped directions ignored; the scored mean variance of ``z ~ N(0, S)`` is
+    ``sum(lam diag(S))`` plus the dropped eigenvalues (``tail``, at their prior value).
+    """
+
+    basis: SpectralBasis
+    T: Array
+    lam: Array
+    tail: float
+    nugget: float
+    floor: float
+
+    def features(self, r: _Screened) -> Array:
+        """Readings' features ``(n, k)`` in the kept directions."""
+        if isinstance(r, _Centres):
+            h = r.template.features(self.basis, r.centres)
+        else:
+            h = self.basis.features(r.footprint)
+        return np.asarray(h @ self.T, dtype=np.float64)
+
+    def noise(self, r: _Screened) -> Array:
+        """The solver's noise variances of ``r`` (the nugget and its floor)."""
+        return effective_noise(r.noise_var, self.nugget, self.floor)
+
+
+@dataclass(frozen=True)
+class _Weights:
+    """A posterior in :class:`_Directions`: the covariance ``S`` ``(k, k)`` of ``z``."""
+
+    d: _Directions
+    sigma: Array
+
+    @classmethod
+    def prior(cls, prior: SpectralPosterior, gram: Array, cells: int) -> _Weights:
+        w, u = np.linalg.eigh(prior.sigma)
+        a = u * np.sqrt(np.clip(w, 0.0, None))
+        lam, e = np.linalg.eigh(a.T @ gram @ a / cells)
+        lam, e = np.clip(lam[::-1], 0.0, None), e[:, ::-1]
+        share = np.cumsum(lam[::-1])[::-1] / max(float(lam.sum()), 1e-300)  # share from i on
+        k = max(1, int(np.count_nonzero(share > KEEP)))
+        d = _Directions(
+            prior.basis,
+            np.ascontiguousarray(a @ e[:, :k]),
+            lam[:k],
+            float(lam[k:].sum()),
+            prior.model.nugget,
+            prior.noise_floor(),
+        )
+        return cls(d, np.eye(k))
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.sigma.nbytes)
+
+    def walk(self, r: _Screened, ends: NDArray[np.intp]) -> Iterator[_Weights]:
+        """The posterior after each batch ``r[:ends[0]], r[ends[0]:ends[1]], ...``."""
+        noise, sigma = self.d.noise(r), self.sigma
+        for lo, hi, chunk in _chunks(ends):
+            h = self.d.features(r[lo:hi])
+            v = _updates(sigma @ h.T, h, noise[lo:hi])
+            for a, b in chunk:
+                vb = v[:, a - lo : b - lo]
+                sigma = sigma - vb @ vb.T
+                yield _Weights(self.d, sigma)
+
+    def rmse(self) -> float:
+        return math.sqrt(max(float(self.d.lam @ np.diag(self.sigma)) + self.d.tail, 0.0))
+
+
+_State = _Weights | _Exact
+"""What a move is scored from: a posterior in the scored directions, or any solver's."""
+
+
+def _tail(post: _State, r: _Screened, ends: NDArray[np.intp]) -> Iterator[float]:
+    """Expected RMSE (degC) after each batch ``r[:ends[0]], r[ends[0]:ends[1]], ...`` added
+    to ``post``."""
+    if isinstance(post, _Weights):
+        return _low_rank(post, r, ends)
+    return (p.rmse() for p in post.walk(r, ends))
+
+
+CHUNK = 20
+"""Decisions whose readings are added together: their features, their products with the
+covariance and one Cholesky factor (a move's curve is checked against its bound after each
+chunk)."""
+
+
+def _chunks(ends: NDArray[np.intp]) -> Iterator[tuple[int, int, list[tuple[int, int]]]]:
+    """The readings ``[lo, hi)`` of each ``CHUNK`` of batches ``[:ends[0]], [ends[0]:ends[1]],
+    ...``, with each batch's ``(start, end)``."""
+    bounds = np.concatenate([[0], ends]).astype(int)
+    for c in range(0, len(ends), CHUNK):
+        pairs = [(int(bounds[i]), int(bounds[i + 1])) for i in range(c, min(c + CHUNK, len(ends)))]
+        yield pairs[0][0], pairs[-1][1], pairs
+
+
+def _updates(b: Array, h: Array, noise: Array) -> Array:
+    """The columns ``V = B L^-T`` that readings of features ``h`` ``(n, k)`` and noise
+    variances ``noise`` take off a covariance ``S`` one after another, ``S - V V'``, given
+    ``B = S h'``: ``L`` is the Cholesky factor of ``h B + R``, and conditioning on the first
+    ``j`` readings takes off the first ``j`` columns (the factor of a leading block is the
+    leading block of the factor)."""
+    if len(noise) == 0:
+        return np.zeros((len(b), 0))
+    c = h @ b
+    c[np.diag_indices_from(c)] += noise
+    return np.asarray(solve_triangular(np.linalg.cholesky(c), b.T, lower=True).T)
+
+
+def _low_rank(post: _Weights, r: _Screened, ends: NDArray[np.intp]) -> Iterator[float]:
+    """:func:`_tail` in the scored directions, without forming a covariance per batch.
+
+    ``post``'s covariance ``S_0`` is kept and the readings' updates stacked beside it,
+    ``S = S_0 - V V'``: a chunk of features ``H`` has ``B = S H' = S_0 H' - V (V' H')`` and
+    adds :func:`_updates` ``(B, H, R)`` to ``V``; the mean variance drops by ``lam v o v``
+    with each column ``v``. A chunk costs ``O(k^2 n + k n_V n)`` for its ``n`` readings and
+    the ``n_V`` before, not the ``O(k^2)`` per batch of a covariance. The same noise as
+    :meth:`SpectralPosterior.condition` (the nugget and the solver's floor).
+    """
+    d, sigma0 = post.d, post.sigma
+    var = float(d.lam @ np.diag(sigma0)) + d.tail
+    total = int(ends[-1]) if len(ends) else 0
+    v = np.empty((len(sigma0), max(total, 1)))  # V: the updates so far
+    noise = d.noise(r)
+    for lo, hi, chunk in _chunks(ends):
+        h = d.features(r[lo:hi])
+        b = sigma0 @ h.T - v[:, :lo] @ (v[:, :lo].T @ h.T)
+        v[:, lo:hi] = _updates(b, h, noise[lo:hi])
+        drops = np.cumsum(d.lam @ np.square(v[:, lo:hi]))
+        for _, end in chunk:
+            yield math.sqrt(max(var - (float(drops[end - lo - 1]) if end > lo else 0.0), 0.0))
+        var -= float(drops[-1]) if hi > lo else 0.0
 
 
 def _flown(
