@@ -11,12 +11,14 @@ RMSE, exact), its planning time, and the best candidate before the refinement (a
 ``[planner] refine = 0`` would fly: the relays' effect) and the best that is neither refined
 nor a relay (as ``relays = 0, refine = 0`` would fly; the refinement then starts from
 another candidate, so this is a bound on what the relays buy, not the planner with
-``relays = 0``). A relay or the refined plan can only lower the score: each is one more
-candidate. BLAS on one thread, the planner's default threads; about fifteen minutes.
+``relays = 0``). A relay or a refined plan can only lower the best score: each is one more
+candidate (the flown plan's is within ``hedge.TIE`` of it). BLAS on one thread, the
+planner's default threads; about fifteen minutes.
 
-With ``--seeds S[,S...]`` it plans only the defaults with 20 static nodes, once with each
-refinement seed (``HedgePlanner(seed=S)``), and prints the flown score and its worst time:
-how much the search's outcome depends on its draws (about a minute a seed).
+With ``--seeds S[,S...]`` it plans only the defaults with the static counts ``--static``
+(default 20), once with each refinement seed (``HedgePlanner(seed=S)``), and prints the
+flown score and its worst time: how much the search's outcome depends on its draws (about
+half a minute a plan).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from typing import Any
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--seeds", default=None, help="refinement seeds, comma-separated")
+    parser.add_argument("--static", default="20", help="with --seeds: static counts (default 20)")
     args = parser.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
@@ -46,19 +49,23 @@ def main(argv: list[str] | None = None) -> None:
     threadpool_limits(1)
     if args.seeds is not None:
         cfg = Config()
-        prior = prior_from_config(cfg)
-        prior = prior.condition(static_readings(cfg, place_static(cfg, 20).poses))
-        prob = problem(cfg, prior)
         times = decision_times(cfg.platform.budget_s, cfg.platform.decision_period_s)
-        for seed in (int(v) for v in args.seeds.split(",")):
-            cands = HedgePlanner(seed=seed).candidates(prob)
-            ratio = cands[0].curve[1:] / rivals_best(cands)[1:]
-            print(
-                f"defaults, 20 static nodes, seed {seed}: flies {spoken(cands[0].label)}, "
-                f"score {cands[0].score:.4f}, worst at {times[1 + int(ratio.argmax())]:g} s"
-            )
+        for static in (int(v) for v in args.static.split(",")):
+            prior = prior_from_config(cfg)
+            if static:
+                prior = prior.condition(static_readings(cfg, place_static(cfg, static).poses))
+            prob = problem(cfg, prior)
+            for seed in (int(v) for v in args.seeds.split(",")):
+                cands = HedgePlanner(seed=seed).candidates(prob)
+                ratio = cands[0].curve[1:] / rivals_best(cands)[1:]
+                print(
+                    f"defaults, {static} static nodes, seed {seed}: flies "
+                    f"{spoken(cands[0].label)}, score {cands[0].score:.4f}, worst at "
+                    f"{times[1 + int(ratio.argmax())]:g} s"
+                )
         return
     cases: list[tuple[str, dict[str, Any], int]] = [
+        ("defaults, no static nodes", {}, 0),
         ("defaults, 10 static nodes", {}, 10),
         ("defaults, 20 static nodes", {}, 20),
         ("5 static nodes", {}, 5),
@@ -71,16 +78,22 @@ def main(argv: list[str] | None = None) -> None:
     for name, values, static in cases:
         cfg = Config().with_values(**values) if values else Config()
         prior = prior_from_config(cfg)
-        prior = prior.condition(static_readings(cfg, place_static(cfg, static).poses))
+        if static:
+            prior = prior.condition(static_readings(cfg, place_static(cfg, static).poses))
         prob = problem(cfg, prior)
         tic = time.perf_counter()
         cands = HedgePlanner().candidates(prob)
         took = time.perf_counter() - tic
-        unrefined = next(c for c in cands if not c.refined)
-        neither = next(c for c in cands if c.relay is None and not c.refined)
+        unrefined = min((c for c in cands if not c.refined), key=lambda c: c.score)
+        neither = min(
+            (c for c in cands if c.relay is None and not c.refined), key=lambda c: c.score
+        )
+        times = decision_times(cfg.platform.budget_s, cfg.platform.decision_period_s)
+        ratio = cands[0].curve[1:] / rivals_best(cands)[1:]
         print(
-            f"{name}: flies {spoken(cands[0].label)}, score {cands[0].score:.3f} "
-            f"(planned in {took:.1f} s); before refinement {spoken(unrefined.label)}, "
+            f"{name}: flies {spoken(cands[0].label)}, score {cands[0].score:.4f} "
+            f"(worst at {times[1 + int(ratio.argmax())]:g} s; planned in {took:.1f} s); "
+            f"before refinement {spoken(unrefined.label)}, "
             f"score {unrefined.score:.3f}; neither refined nor a relay "
             f"{spoken(neither.label)}, score {neither.score:.3f}"
         )

@@ -36,9 +36,8 @@ on the defaults, all but ``KEEP`` of the prior's scored mean variance; the curve
 solver's to 4e-5), a reading's features follow from its centre alone where the footprint
 is one pattern moved (:class:`_Template`: nadir readings at one height over flat ground,
 checked), and the readings of ``CHUNK`` decisions are added with one Cholesky factor
-(:func:`_updates`). On the default study's 120 s flight a move then costs about 6 ms,
-against 37 ms in the weights' full covariance with each footprint's quadrature. Other
-priors condition their own posterior (:class:`_Exact`).
+(:func:`_updates`); what that costs, ``benchmarks/bench_horizon.py``. Other priors
+condition their own posterior (:class:`_Exact`).
 """
 
 from __future__ import annotations
