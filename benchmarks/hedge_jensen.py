@@ -19,7 +19,8 @@ chi-squares weighted by the eigenvalues of ``diag(lam)^1/2 S diag(lam)^1/2``, so
 is a Monte Carlo mean over ``--draws`` (default 20,000) draws of those chi-squares, the
 same draws for every plan and time (common random numbers: the ratios' noise is far below
 each mean's, whose largest relative standard error is printed). BLAS on one thread; about a
-minute a static count.
+minute a static count. It also prints how many directions there are and how far their
+``sqrt(E[MSE])`` is from the plans' exact curves (the solver's own posteriors).
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
         plans = [("horizon", cands[0])] + [(c.label, c) for c in cands if c.label in RIVALS]
         mean_sq: dict[str, np.ndarray] = {}
         mean: dict[str, np.ndarray] = {}
-        worst_se = 0.0
+        worst_se, worst_dev = 0.0, 0.0
         for name, c in plans:
             t = c.plan.sample_times(prob.rate)
             r = _Centres(c.plan.positions(t)[:, :2], np.full(len(t), template.noise_var), template)
@@ -82,12 +83,18 @@ def main(argv: list[str] | None = None) -> None:
                 b.append(float(rmse.mean()))
                 worst_se = max(worst_se, float(rmse.std()) / math.sqrt(args.draws) / b[-1])
             mean_sq[name], mean[name] = np.array(a), np.array(b)
+            # against the plan's exact curve (the solver's own posterior, every reading)
+            worst_dev = max(worst_dev, float(np.max(np.abs(mean_sq[name] / c.curve - 1.0))))
         at = (
             default_at.get(static, [120])
             if args.at is None
             else [int(v) for v in args.at.split(",")]
         )
         print(f"{static} static nodes: flies {spoken(cands[0].label)}")
+        print(
+            f"  scored directions: {len(root.sigma)} of {root.d.basis.size}; their sqrt(E[MSE]) "
+            f"within {worst_dev:.1e} (relative) of the solver's over these plans"
+        )
         for k in at:
             cells = ", ".join(f"{n} {mean_sq[n][k]:.4f} / {mean[n][k]:.4f}" for n, _ in plans)
             print(f"  at {k} s, sqrt(E[MSE]) / E[RMSE] (degC): {cells}")

@@ -31,8 +31,8 @@ evaluated exactly, and it is a candidate like the others: flown only where its e
 is the best.
 
 Under a spectral prior of known mean (the default) the screening works in the few
-directions of the weights that carry the scored variance (:class:`_Directions`: 297 of 784
-on the defaults, all but ``KEEP`` of the prior's scored mean variance; the curve is the
+directions of the weights that carry the scored variance (:class:`_Directions`: 277-297 of
+784 on the defaults, all but ``KEEP`` of the prior's scored mean variance; the curve is the
 solver's to 4e-5), a reading's features follow from its centre alone where the footprint
 is one pattern moved (:class:`_Template`: nadir readings at one height over flat ground,
 checked), and the readings of ``CHUNK`` decisions are added with one Cholesky factor
