@@ -28,10 +28,12 @@ from fieldsense.planning.planners.hedge import (
     _relay_times,
     continuation,
     decision_times,
+    means_best,
     spoken,
     worst_ratio,
 )
 from fieldsense.planning.planners.horizon import HorizonPlanner
+from fieldsense.planning.planners.refine import MeanRMSE
 
 # The small setting of tests/test_horizon.py (2 x 2 m, 5 Hz), the defaults' physics.
 SMALL = Config().with_values(
@@ -103,9 +105,31 @@ def test_the_flown_plan_has_the_smallest_worst_ratio_to_the_rivals_best(
     assert all(r.score >= 1.0 - 1e-12 for r in rivals)
     # [planner] horizon = 1 (SMALL's): no receding candidate (it would be greedy MI again)
     assert not any(c.label.startswith("receding") for c in cands)
-    least, rival = min(c.score for c in cands), min(r.score for r in rivals)
-    assert least <= cands[0].score <= min(least + TIE, rival)
+    least, rival = min(c.rank for c in cands), min(r.rank for r in rivals)
+    assert least <= cands[0].rank <= min(least + TIE, rival)
     assert worst_ratio(best, best) == 1.0
+
+
+def test_exact_candidates_are_ranked_by_the_mean_rmse_over_fields(
+    small: tuple[Problem, list[Candidate]],
+) -> None:
+    prob, cands = small
+    times = decision_times(SPLICED.platform.budget_s, SPLICED.platform.decision_period_s)
+    metric = MeanRMSE.of(prob, Expected(prob), times)
+    assert metric is not None  # a spectral prior of known mean
+    rivals = [c for c in cands if c.label in ("mi", "entropy", "grid")]
+    for c in cands:
+        if c.exact and math.isfinite(c.score):
+            assert c.mean is not None
+            # the metric's curve of the candidate's own plan, against the rivals' best
+            np.testing.assert_allclose(c.mean, metric.curves(c.plan)[1], rtol=1e-12)
+            best = np.min([r.mean for r in rivals if r.mean is not None], axis=0)
+            assert c.rank == c.mean_score == pytest.approx(worst_ratio(c.mean, best), rel=1e-12)
+        else:
+            assert c.mean is None
+            assert c.rank == c.score == math.inf
+    assert all(r.rank >= 1.0 - 1e-12 for r in rivals)
+    assert [c.rank for c in cands[1:]] == sorted(c.rank for c in cands[1:])
 
 
 def test_splices_follow_their_rival_then_cover_within_the_budget(
@@ -138,8 +162,10 @@ def test_the_rivals_are_the_other_planners_plans() -> None:
     np.testing.assert_array_equal(chosen.path, cands[0].plan.path)
     np.testing.assert_array_equal(chosen.t, cands[0].plan.t)
     assert chosen.planner == "horizon"
-    assert chosen.note.startswith(f"flies {spoken(cands[0].label)}: expected RMSE at most ")
-    assert f"{cands[0].score:.3f} x the best of greedy MI, entropy and the grid" in chosen.note
+    # the spectral prior of known mean: scored by the study's metric, the mean RMSE over fields
+    assert cands[0].mean is not None
+    assert chosen.note.startswith(f"flies {spoken(cands[0].label)}: mean RMSE over fields at most ")
+    assert f"{cands[0].rank:.3f} x the best of greedy MI, entropy and the grid" in chosen.note
     by_label = {c.label: c.plan for c in cands}
     for label, plan in (
         ("mi", GreedyPlanner("mi").plan(prob)),
@@ -279,7 +305,7 @@ def test_relay_curves_are_exact(relayed: tuple[Problem, list[Candidate]]) -> Non
         dense = _dense_curve(RELAYED, c.plan, expected.mask)
         np.testing.assert_allclose(c.curve, dense, rtol=1e-4)
         assert c.score == pytest.approx(worst_ratio(c.curve, best))
-    assert cands[0].score <= min(c.score for c in cands) + TIE
+    assert cands[0].rank <= min(c.rank for c in cands) + TIE
 
 
 def test_relays_off_and_out_of_range() -> None:
@@ -310,8 +336,8 @@ def test_the_refined_candidates_are_the_best_others_after_local_search(
 ) -> None:
     prob, cands = relayed
     refined = [c for c in cands if c.refined]
-    others = sorted([c for c in cands if not c.refined], key=lambda c: c.score)
-    tops = [c for c in others if math.isfinite(c.score)][:STARTS]
+    others = sorted([c for c in cands if not c.refined], key=lambda c: c.rank)
+    tops = [c for c in others if math.isfinite(c.rank)][:STARTS]
     assert len(refined) == len(tops) == STARTS
     rounds = RELAYED.planner.refine
     expected = Expected(prob)
@@ -325,15 +351,19 @@ def test_the_refined_candidates_are_the_best_others_after_local_search(
         np.testing.assert_allclose(r.curve, expected.curve(r.plan, times, prob.prior, 0.0))
         np.testing.assert_allclose(r.curve, _dense_curve(RELAYED, r.plan, expected.mask), rtol=1e-4)
         assert r.score == pytest.approx(worst_ratio(r.curve, best), rel=1e-12)
+        assert r.mean is not None  # ranked by the mean RMSE over fields, as the others
+        assert r.mean_score == pytest.approx(worst_ratio(r.mean, means_best(cands)), rel=1e-12)
         np.testing.assert_array_equal(r.plan.path[0], top.plan.path[0])  # the same start
-    # flown: of the scores within TIE of the smallest (and not above the best rival's),
-    # the smallest mean ratio
-    least = min(c.score for c in cands)
-    rival = min(c.score for c in cands if c.label in ("mi", "entropy", "grid"))
-    near = [c for c in cands if c.score <= min(least + TIE, rival)]
-    mean = [float(np.mean(c.curve[1:] / best[1:])) for c in near]
-    assert cands[0] is near[int(np.argmin(mean))]
-    assert [c.score for c in cands[1:]] == sorted(c.score for c in cands[1:])
+    # flown: of the ranks within TIE of the smallest (and not above the best rival's), the
+    # smallest mean ratio to the rivals' best mean RMSE
+    least = min(c.rank for c in cands)
+    rival = min(c.rank for c in cands if c.label in ("mi", "entropy", "grid"))
+    near = [c for c in cands if c.rank <= min(least + TIE, rival)]
+    mean_best = means_best(cands)
+    ratio = [float(np.mean(c.mean[1:] / mean_best[1:])) for c in near if c.mean is not None]
+    assert len(ratio) == len(near)
+    assert cands[0] is near[int(np.argmin(ratio))]
+    assert [c.rank for c in cands[1:]] == sorted(c.rank for c in cands[1:])
 
 
 def test_refinement_off_and_out_of_range() -> None:

@@ -20,8 +20,10 @@ from fieldsense.planning.planners.base import Plan, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.hedge import Expected, decision_times
 from fieldsense.planning.planners.refine import (
+    DRAWS,
     KEEP,
     SCREEN,
+    MeanRMSE,
     _Centres,
     _Exact,
     _flown,
@@ -226,3 +228,30 @@ def test_refinement_only_lowers_its_objective_and_keeps_the_start() -> None:
     scorer = _Search(prob, expected, times, best)
     _, final = scorer.states(out.plan)
     assert out.end == pytest.approx(scorer.objective(final), rel=1e-12)
+
+
+def test_mean_rmse_over_fields_matches_fields_drawn_from_a_dense_posterior() -> None:
+    prob, expected, _, times = _search()
+    metric = MeanRMSE.of(prob, expected, times)
+    assert metric is not None
+    plan = GreedyPlanner("entropy").plan(prob)
+    mean_sq, mean = metric.curves(plan)
+    # the scored directions' truncation (as in the test above: measured 1.2e-4 here)
+    np.testing.assert_allclose(mean_sq, expected.curve(plan, times, prob.prior, 0.0), rtol=2e-4)
+    assert np.all(mean < mean_sq)  # Jensen: E[sqrt(MSE)] < sqrt(E[MSE])
+    # oracle: the dense GP (covariances from the kernel, no basis) conditioned on the plan's
+    # readings; the squared error over the scored cells of fields drawn from it, by its
+    # eigenvalues, over 200,000 draws
+    dense = prior_from_config(CFG.with_values(solver={"method": "dense"}))
+    cells = prob.area.cells[expected.mask.ravel()]
+    fp = Footprint(cells[:, None, :], np.ones((len(cells), 1)))
+    t, readings = plan.readings(prob.sensor, prob.rate)
+    rng = np.random.default_rng(7)
+    for k in (len(times) // 2, len(times) - 1):
+        post = dense.condition(readings[: int(np.searchsorted(t, times[k] + 1e-9))])
+        ev = np.clip(np.linalg.eigvalsh(post.covariance(fp) / len(cells)), 0.0, None)
+        rmse = np.sqrt(rng.standard_normal((200_000, len(ev))) ** 2 @ ev)
+        # the metric's own error: its 4,000 draws, the truncation and the basis' kernel
+        # error (2e-4 and 1e-4 of the curve, the tests above and tests/test_hedge.py)
+        se = float(np.std(rmse)) * math.sqrt(1 / 200_000 + 1 / DRAWS)
+        assert abs(mean[k] - rmse.mean()) <= 4 * se + 3e-4 * rmse.mean()

@@ -84,7 +84,7 @@ from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
 from fieldsense.planning.planners.refine import SEED as REFINE_SEED
-from fieldsense.planning.planners.refine import refine
+from fieldsense.planning.planners.refine import MeanRMSE, refine
 
 SCREEN = 8
 """Splices are screened on every ``SCREEN``-th reading (noise variance / ``SCREEN``)..."""
@@ -143,6 +143,17 @@ class Candidate:
     exact: bool = True
     relay: tuple[float, float] | None = None
     refined: bool = False
+    mean: Array | None = None
+    """The study's metric at each decision time, ``E[RMSE]`` over fields (degC;
+    :class:`.refine.MeanRMSE`), where the prior has scored directions and the candidate is
+    exact; ``None`` otherwise."""
+    mean_score: float | None = None
+    """``max_t mean(t) / mean_best(t)`` against the rivals' pointwise best ``E[RMSE]``."""
+
+    @property
+    def rank(self) -> float:
+        """What the planner minimises: ``mean_score`` where there is one, else ``score``."""
+        return self.score if self.mean_score is None else self.mean_score
 
 
 class Expected:
@@ -255,14 +266,19 @@ class HedgePlanner:
     def plan(self, problem: Problem, progress: Progress | None = None) -> Plan:
         cands = self.candidates(problem, progress)
         chosen = cands[0]
-        best = rivals_best(cands)
         p = problem.platform
         times = decision_times(p.budget_s, p.decision_period_s)
-        worst = float(times[1 + int(np.argmax(chosen.curve[1:] / best[1:]))])
+        if chosen.mean is not None:
+            curve, best = chosen.mean, means_best(cands)
+            what = "mean RMSE over fields"
+        else:
+            curve, best = chosen.curve, rivals_best(cands)
+            what = "expected RMSE"
+        worst = float(times[1 + int(np.argmax(curve[1:] / best[1:]))])
         note = (
-            f"flies {spoken(chosen.label)}: expected RMSE at most {chosen.score:.3f} x the best of "
+            f"flies {spoken(chosen.label)}: {what} at most {chosen.rank:.3f} x the best of "
             f"greedy MI, entropy and the grid at every decision time (worst at {worst:g} s; "
-            f"{chosen.curve[-1]:.3f} degC at the end, the best of them {best[-1]:.3f})"
+            f"{curve[-1]:.3f} degC at the end, the best of them {best[-1]:.3f})"
         )
         return replace(chosen.plan, planner=self.name, note=note)
 
@@ -343,20 +359,35 @@ class HedgePlanner:
                 done = [c for c in pool.map(run, relays[r : r + RELAY_ROUND]) if c is not None]
                 relayed += done
                 bound = min([bound] + [c.score for c in done])
+            # the study's metric, E[RMSE] over fields, for every exact candidate
+            metric = MeanRMSE.of(problem, expected, times)
+            generated = rivals + splices + relayed
+            mean_best = None if metric is None else _means(metric, generated, pool)
             refined = []
             if rounds > 0:
-                ranked = sorted(rivals + splices + relayed, key=lambda c: c.score)
+                ranked = sorted(generated, key=lambda c: c.rank)
                 refined = [
-                    _refined(problem, expected, times, best, top, rounds, pool, tick, self.seed)
-                    for top in [c for c in ranked if math.isfinite(c.score)][:STARTS]
+                    _refined(
+                        problem,
+                        expected,
+                        times,
+                        (best, mean_best),
+                        top,
+                        rounds,
+                        pool,
+                        tick,
+                        self.seed,
+                        metric,
+                    )
+                    for top in [c for c in ranked if math.isfinite(c.rank)][:STARTS]
                 ]
         if progress is not None:
             progress(total, total)
-        ranked = sorted(rivals + splices + relayed + refined, key=lambda c: c.score)  # stable
-        # never above the best rival's score: the flown plan is at worst that rival
-        cap = min(ranked[0].score + TIE, min(c.score for c in rivals))
-        near = [c for c in ranked if c.score <= cap]
-        chosen = min(near, key=lambda c: float(np.mean(c.curve[1:] / best[1:])))
+        ranked = sorted(generated + refined, key=lambda c: c.rank)  # stable
+        # never above the best rival's: the flown plan is at worst that rival
+        cap = min(ranked[0].rank + TIE, min(c.rank for c in rivals))
+        near = [c for c in ranked if c.rank <= cap]
+        chosen = min(near, key=lambda c: _mean_ratio(c, best, mean_best))
         return [chosen] + [c for c in ranked if c is not chosen]
 
 
@@ -364,19 +395,60 @@ def _refined(
     problem: Problem,
     expected: Expected,
     times: Array,
-    best: Array,
+    bests: tuple[Array, Array | None],
     top: Candidate,
     rounds: int,
     pool: ThreadPoolExecutor,
     tick: Progress,
     seed: int,
+    metric: MeanRMSE | None,
 ) -> Candidate:
     """``top`` after ``rounds`` rounds of :func:`.refine.refine` (moves drawn from ``seed``),
-    scored exactly."""
-    out = refine(problem, expected, times, best, top.plan, rounds, pool, lambda: tick(0, 0), seed)
+    scored exactly. ``bests``: the rivals' pointwise best expected RMSE and ``E[RMSE]``
+    (degC; the latter ``None`` without ``metric``). With ``metric`` the search aims at the
+    rivals' best ``E[RMSE]``: its screened expected RMSE ``e(t)`` is held below ``mean_best(t)
+    / g(t)``, ``g = E[RMSE] / sqrt(E[MSE])`` the Jensen factor of ``top``'s own path (a move
+    changes it little)."""
+    best, mean_best = bests
+    target = best
+    if metric is not None and mean_best is not None:
+        mean_sq, mean = metric.curves(top.plan)
+        target = mean_best * mean_sq / mean
+    out = refine(problem, expected, times, target, top.plan, rounds, pool, lambda: tick(0, 0), seed)
     curve = expected.curve(out.plan, times, problem.prior, 0.0)
     label = f"{top.label}, refined ({out.kept} of {rounds} rounds kept)"
-    return Candidate(out.plan, curve, label, worst_ratio(curve, best), refined=True)
+    c = Candidate(out.plan, curve, label, worst_ratio(curve, best), refined=True)
+    if metric is not None and mean_best is not None:
+        c.mean = metric.curves(out.plan)[1]
+        c.mean_score = worst_ratio(c.mean, mean_best)
+    return c
+
+
+def _means(metric: MeanRMSE, cands: list[Candidate], pool: ThreadPoolExecutor) -> Array:
+    """Sets ``mean`` and ``mean_score`` of every exact candidate of finite score (in
+    ``pool``) and returns the rivals' pointwise best ``E[RMSE]`` (degC)."""
+    exact = [c for c in cands if c.exact and math.isfinite(c.score)]
+    for c, (_, mean) in zip(exact, pool.map(metric.curves, [c.plan for c in exact]), strict=True):
+        c.mean = mean
+    mean_best = means_best(exact)
+    for c in exact:
+        assert c.mean is not None
+        c.mean_score = worst_ratio(c.mean, mean_best)
+    return mean_best
+
+
+def means_best(candidates: list[Candidate]) -> Array:
+    """The pointwise best of the rivals' ``E[RMSE]`` among ``candidates`` (degC)."""
+    return np.asarray(
+        np.min([c.mean for c in candidates if c.label in RIVALS and c.mean is not None], axis=0)
+    )
+
+
+def _mean_ratio(c: Candidate, best: Array, mean_best: Array | None) -> float:
+    """``c``'s mean ratio over the flight to the rivals' best, under the planner's metric."""
+    if c.mean is not None and mean_best is not None:
+        return float(np.mean(c.mean[1:] / mean_best[1:]))
+    return float(np.mean(c.curve[1:] / best[1:]))
 
 
 def rivals_best(candidates: list[Candidate]) -> Array:

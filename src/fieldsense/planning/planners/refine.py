@@ -79,6 +79,9 @@ SEED = 0
 KEEP = 1e-7
 """Under a spectral prior of known mean, moves are scored in the directions of the weights
 that carry all but this share of the prior's mean variance over the scored cells."""
+DRAWS = 4000
+"""Monte Carlo draws of the squared error's chi-squares for the mean RMSE over fields
+(:class:`MeanRMSE`; the same draws for every plan and time)."""
 
 
 @dataclass(frozen=True)
@@ -516,6 +519,56 @@ def _low_rank(post: _Weights, r: _Screened, ends: NDArray[np.intp]) -> Iterator[
         for _, end in chunk:
             yield math.sqrt(max(var - (float(drops[end - lo - 1]) if end > lo else 0.0), 0.0))
         var -= float(drops[-1]) if hi > lo else 0.0
+
+
+class MeanRMSE:
+    """The study's metric before flying: the RMSE over the scored cells of a field drawn
+    from the posterior, averaged over fields (``E[RMSE]``, degC), at each decision time of a
+    plan, and the root of its mean square (``sqrt(E[MSE])``, the expected RMSE), both from
+    every reading of the plan in the scored directions (:class:`_Directions`).
+
+    The squared error over the scored cells is ``z' diag(lam) z``, ``z ~ N(0, S)``: a sum
+    of chi-squares weighted by the eigenvalues of ``diag(lam)^1/2 S diag(lam)^1/2`` (plus
+    the dropped directions' share), so ``E[RMSE]`` is the mean of its root over ``DRAWS``
+    draws of ``k`` chi-squares, drawn once (seeded): every plan and time is evaluated on the
+    same draws, so their ratios are far more precise than each mean (whose relative
+    standard error is about 2e-3 at 4,000 draws). ``E[RMSE]`` is smaller than ``sqrt(E[MSE])``
+    by Jensen's gap, by a different amount for each plan; the study measures ``E[RMSE]``.
+    """
+
+    def __init__(self, search: _Search) -> None:
+        root = search.root
+        if not isinstance(root, _Weights):
+            raise ValueError("the mean RMSE over fields needs a spectral prior of known mean")
+        self.search, self.root = search, root
+        draws = np.random.default_rng(SEED).standard_normal((DRAWS, len(root.sigma)))
+        self.chi2 = draws**2
+
+    @classmethod
+    def of(cls, problem: Problem, scorer: Scorer, times: Array) -> MeanRMSE | None:
+        """The metric for ``problem`` at ``times`` (s), or ``None`` where there are no scored
+        directions (another solver, or an unknown mean)."""
+        search = _Search(problem, scorer, times, np.ones(len(times)))
+        return cls(search) if isinstance(search.root, _Weights) else None
+
+    def curves(self, plan: Plan) -> tuple[Array, Array]:
+        """``sqrt(E[MSE])`` and ``E[RMSE]`` (degC) of ``plan`` at each decision time."""
+        search, root = self.search, self.root
+        t = plan.sample_times(search.problem.rate)
+        r: _Screened
+        if search.template is not None:
+            noise = np.full(len(t), search.template.noise_var)
+            r = _Centres(plan.positions(t)[:, :2], noise, search.template)
+        else:
+            r = plan.readings(search.problem.sensor, search.problem.rate)[1]
+        ends = np.searchsorted(t, search.times[1:] + 1e-9)
+        mean_sq, mean = [], []
+        for post in [root, *root.walk(r, ends)]:
+            lam = np.sqrt(post.d.lam)
+            ev = np.clip(np.linalg.eigvalsh(lam[:, None] * post.sigma * lam[None, :]), 0.0, None)
+            mean_sq.append(math.sqrt(float(ev.sum()) + post.d.tail))
+            mean.append(float(np.mean(np.sqrt(self.chi2 @ ev + post.d.tail))))
+        return np.array(mean_sq), np.array(mean)
 
 
 def _flown(
