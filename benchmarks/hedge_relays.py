@@ -6,10 +6,11 @@ The relays (``hedge.RELAYS``: greedy MI to a switch, a short entropy leg, then r
 were chosen on the default study with 10 and 20 static nodes (``hedge_switches.py
 --relays``). This plans the horizon planner's candidates (``HedgePlanner.candidates``) for
 other static counts, budgets and speeds, with static nodes placed by greedy MI as the study
-places them, and prints the flown plan's score (``max_t e(t) / best_rival(t)``, expected
-RMSE, exact), its planning time, and the best candidate before the refinement (as
+places them, and prints the flown plan's score under the planner's metric (``max_t
+E[RMSE](t) / best_rival(t)``, the mean RMSE over fields; ``hedge.Candidate.rank``) and under
+the expected RMSE (``max_t e(t) / best_rival(t)``, exact), its planning time, and the best candidate before the refinement (as
 ``[planner] refine = 0`` would fly: the relays' effect) and the best that is neither refined
-nor a relay (as ``relays = 0, refine = 0`` would fly; the refinement then starts from
+nor a relay (as ``relays = 0, refine = 0`` would fly, these two under the expected RMSE; the refinement then starts from
 another candidate, so this is a bound on what the relays buy, not the planner with
 ``relays = 0``). A relay or a refined plan can only lower the best score: each is one more
 candidate (the flown plan's is within ``hedge.TIE`` of it). BLAS on one thread, the
@@ -29,6 +30,17 @@ import time
 from typing import Any
 
 
+def _ratio(cands: list[Any]) -> Any:
+    """The flown candidate's ratio to the rivals' best at each time t > 0, under the
+    planner's metric (the mean RMSE over fields where there is one)."""
+    from fieldsense.planning.planners.hedge import means_best, rivals_best
+
+    c = cands[0]
+    if c.mean is not None:
+        return c.mean[1:] / means_best(cands)[1:]
+    return c.curve[1:] / rivals_best(cands)[1:]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--seeds", default=None, help="refinement seeds, comma-separated")
@@ -42,7 +54,6 @@ def main(argv: list[str] | None = None) -> None:
     from fieldsense.planning.planners.hedge import (
         HedgePlanner,
         decision_times,
-        rivals_best,
         spoken,
     )
 
@@ -57,10 +68,11 @@ def main(argv: list[str] | None = None) -> None:
             prob = problem(cfg, prior)
             for seed in (int(v) for v in args.seeds.split(",")):
                 cands = HedgePlanner(seed=seed).candidates(prob)
-                ratio = cands[0].curve[1:] / rivals_best(cands)[1:]
+                ratio = _ratio(cands)
                 print(
                     f"defaults, {static} static nodes, seed {seed}: flies "
-                    f"{spoken(cands[0].label)}, score {cands[0].score:.4f}, worst at "
+                    f"{spoken(cands[0].label)}, score {cands[0].rank:.4f} (mean RMSE over "
+                    f"fields; {cands[0].score:.4f} expected RMSE), worst at "
                     f"{times[1 + int(ratio.argmax())]:g} s"
                 )
         return
@@ -89,9 +101,10 @@ def main(argv: list[str] | None = None) -> None:
             (c for c in cands if c.relay is None and not c.refined), key=lambda c: c.score
         )
         times = decision_times(cfg.platform.budget_s, cfg.platform.decision_period_s)
-        ratio = cands[0].curve[1:] / rivals_best(cands)[1:]
+        ratio = _ratio(cands)
         print(
-            f"{name}: flies {spoken(cands[0].label)}, score {cands[0].score:.4f} "
+            f"{name}: flies {spoken(cands[0].label)}, score {cands[0].rank:.4f} under the "
+            f"mean RMSE over fields, {cands[0].score:.4f} under the expected RMSE "
             f"(worst at {times[1 + int(ratio.argmax())]:g} s; planned in {took:.1f} s); "
             f"before refinement {spoken(unrefined.label)}, "
             f"score {unrefined.score:.3f}; neither refined nor a relay "

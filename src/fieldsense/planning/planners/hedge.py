@@ -17,7 +17,8 @@ variance at ``T`` still exceeds a fraction ``f`` (``FRACTIONS``) of the prior's 
 there (``f = 0``: the whole scored region), on the densest lattice the remaining budget
 allows: a budget-aware coverage of what is left. The ``STARTS`` best candidates are then
 refined (:mod:`.refine`: a local search on their waypoints), and of all candidates it flies
-the one with the smallest worst ratio to the rivals' best,
+the one with the smallest worst ratio to the rivals' best (under the study's metric where
+there is one, below),
 
     score = max_{t > 0} e(t) / b(t)                                  (1: never behind),
 
@@ -62,6 +63,16 @@ budget left; a relay's legs are greedy planners' from where the last one stopped
 The expected curve is exact for the known mean; with ``[field] mean_std > 0`` it includes
 the mean's share of Eq. 5, and it is the expectation under the model, not the RMSE of one
 field.
+
+*The flown criterion.* The study averages each field's RMSE, ``E[RMSE]``, which is smaller
+than ``e(t) = sqrt(E[MSE])`` by Jensen's gap, by a different amount for each plan (1-5 %;
+``benchmarks/hedge_jensen.py``). Where the prior is spectral with a known mean, every
+exact candidate is therefore also scored by its ``E[RMSE]`` curve (``Candidate.mean``;
+:class:`.refine.MeanRMSE`: a Monte Carlo mean over ``refine.DRAWS`` common draws, in the
+scored directions) against the rivals' pointwise best ``E[RMSE]``, and that score
+(``mean_score``) is what is minimised (``Candidate.rank``), the refinement included; the
+generation (the splices' screening, the relays' pruning) still uses ``e(t)``. Other priors
+rank by ``score``.
 """
 
 from __future__ import annotations
@@ -113,11 +124,10 @@ RELAY_ROUND = 2
 """Relays planned together; a round's relays are abandoned once behind the best candidate
 of the rounds before (and of the rivals and splices)."""
 TIE = 1e-3
-"""Scores within this of the smallest (and no larger than the best rival's) are ties, broken
+"""Ranks within this of the smallest (and no larger than the best rival's) are ties, broken
 by the smallest mean ratio to the rivals' best over the flight: the plan most ahead on
-average. The expected RMSE is the study's mean RMSE over fields only to within 1-3 %
-(Jensen's gap, which differs from plan to plan), so smaller differences of score decide
-nothing."""
+average. Smaller differences decide nothing: the study's 200 fields resolve a few tenths of
+a per cent at best, and the criterion is a Monte Carlo mean (``refine.DRAWS``)."""
 STARTS = 2
 """The best candidates refined (:mod:`.refine`), each with ``[planner] refine`` rounds: the
 search's outcome depends on where it starts (a greedy path is a discontinuous function of

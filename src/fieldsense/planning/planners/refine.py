@@ -38,6 +38,11 @@ is one pattern moved (:class:`_Template`: nadir readings at one height over flat
 checked), and the readings of ``CHUNK`` decisions are added with one Cholesky factor
 (:func:`_updates`); what that costs, ``benchmarks/bench_horizon.py``. Other priors
 condition their own posterior (:class:`_Exact`).
+
+The same directions give the study's metric before flying (:class:`MeanRMSE`: the RMSE over
+the scored cells averaged over fields drawn from the posterior, by Monte Carlo), by which
+the horizon planner ranks its candidates; it refines a start against the rivals' best of it
+by passing, as the curve to beat, that best divided by the start's Jensen factor.
 """
 
 from __future__ import annotations
