@@ -8,10 +8,11 @@ were chosen on the default study with 10 and 20 static nodes (``hedge_switches.p
 other static counts, budgets and speeds, with static nodes placed by greedy MI as the study
 places them, and prints the flown plan's score under the planner's metric (``max_t
 E[RMSE](t) / best_rival(t)``, the mean RMSE over fields; ``hedge.Candidate.rank``) and under
-the expected RMSE (``max_t e(t) / best_rival(t)``, exact), its planning time, and the best candidate before the refinement (as
-``[planner] refine = 0`` would fly: the relays' effect) and the best that is neither refined
-nor a relay (as ``relays = 0, refine = 0`` would fly, these two under the expected RMSE; the refinement then starts from
-another candidate, so this is a bound on what the relays buy, not the planner with
+the expected RMSE (``max_t e(t) / best_rival(t)``, exact), its planning time, and the best
+candidate before the refinement (as ``[planner] refine = 0`` would fly: the relays' effect)
+and the best that is neither refined nor a relay (as ``relays = 0, refine = 0`` would fly),
+these two under the expected RMSE (the refinement then starts from another candidate, so
+this is a bound on what the relays buy, not the planner with
 ``relays = 0``). A relay or a refined plan can only lower the best score: each is one more
 candidate (the flown plan's is within ``hedge.TIE`` of it). BLAS on one thread, the
 planner's default threads; about fifteen minutes.

@@ -293,8 +293,10 @@ def test_plan_horizon_says_what_it_flies_and_how_near_the_best(
     if TINY.static.count:
         prior = prior.condition(static_readings(TINY, place_static(TINY).poses))
     chosen = HedgePlanner().candidates(problem(TINY, prior))[0]
+    # ranked by the mean RMSE over fields where the prior has scored directions
+    what = "expected RMSE" if chosen.mean is None else "mean RMSE over fields"
     assert lines[1].startswith(
-        f"horizon: flies {spoken(chosen.label)}: expected RMSE at most {chosen.score:.3f} x"
+        f"horizon: flies {spoken(chosen.label)}: {what} at most {chosen.rank:.3f} x"
     )
 
 
