@@ -98,6 +98,7 @@ OUT_OF_RANGE: dict[tuple[str, str], list[Any]] = {
     ("planner", "horizon"): [0, -1, 101, 2.5],  # int in [1, 100]
     ("planner", "relays"): [-1, 5, 1.5],  # int in [0, 4]
     ("planner", "refine"): [-1, 100_001, 2.5],  # int in [0, 100000]
+    ("planner", "refine_seed"): [-1, 1.5],  # int >= 0
     ("static", "count"): [-1],  # >= 0
     ("static", "height"): [0.0, -1.8],  # > 0
     ("static", "candidate_spacing"): [0.0, -0.2],  # > 0

@@ -372,3 +372,17 @@ def test_refinement_off_and_out_of_range() -> None:
     assert not [c for c in HedgePlanner(refine=0).candidates(_problem(SPLICED)) if c.refined]
     with pytest.raises(ValueError, match="refine must be >= 0"):
         HedgePlanner(refine=-1)
+    with pytest.raises(ValueError, match="seed must be >= 0"):
+        HedgePlanner(seed=-1)
+
+
+def test_the_refinement_seed_comes_from_the_configuration() -> None:
+    seeded = _problem(SPLICED.with_values(planner={"refine_seed": 1}))
+    by_key = [c.plan.path for c in HedgePlanner().candidates(seeded) if c.refined]
+    plain = _problem(SPLICED)
+    by_argument = [c.plan.path for c in HedgePlanner(seed=1).candidates(plain) if c.refined]
+    default = [c.plan.path for c in HedgePlanner().candidates(plain) if c.refined]
+    assert len(by_key) == STARTS
+    for a, b in zip(by_key, by_argument, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(by_key, default, strict=True))

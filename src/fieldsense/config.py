@@ -242,11 +242,20 @@ class PlannerConfig:
     refine: int = _key(
         600,
         "",
-        "rounds of local search on the horizon planner's best candidate against the rivals' "
-        "best (two moves a round; 0: none)",
+        "rounds of local search on each of the horizon planner's two best candidates "
+        "against the rivals' best (two moves a round; 0: none)",
         "int",
         "in [0, 100000]",
         lambda v: 0 <= v <= 100_000,
+    )
+    refine_seed: int = _key(
+        0,
+        "",
+        "random seed of the horizon planner's local search (its plan is a function of the "
+        "problem and this)",
+        "int",
+        ">= 0",
+        lambda v: v >= 0,
     )
 
 

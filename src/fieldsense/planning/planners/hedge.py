@@ -94,7 +94,6 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
-from fieldsense.planning.planners.refine import SEED as REFINE_SEED
 from fieldsense.planning.planners.refine import MeanRMSE, refine
 
 SCREEN = 8
@@ -246,8 +245,9 @@ class HedgePlanner:
     refine: int | None = None
     """Rounds of local search on the best candidate (:mod:`.refine`; ``None``: the
     problem's ``[planner] refine``; 0: none)."""
-    seed: int = REFINE_SEED
-    """The refinement's random seed (the plan is a function of the problem and this)."""
+    seed: int | None = None
+    """The refinement's random seed (``None``: the problem's ``[planner] refine_seed``; the
+    plan is a function of the problem and this)."""
 
     def __post_init__(self) -> None:
         if self.horizon is not None and self.horizon < 1:
@@ -258,6 +258,8 @@ class HedgePlanner:
             raise ValueError(f"relays must be in [0, {len(RELAYS)}], got {self.relays}")
         if self.refine is not None and self.refine < 0:
             raise ValueError(f"refine must be >= 0, got {self.refine}")
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
     @property
     def name(self) -> str:
@@ -318,6 +320,7 @@ class HedgePlanner:
         total = len(greedy) * (len(times) - 1) + 1
         total += sum(len(times) - 1 - int(np.searchsorted(times, t1 - 1e-9)) for t1, _ in relays)
         rounds = problem.planner.refine if self.refine is None else self.refine
+        seed = problem.planner.refine_seed if self.seed is None else self.seed
         total += STARTS * rounds
         count = [0]
         lock = threading.Lock()
@@ -386,7 +389,7 @@ class HedgePlanner:
                         rounds,
                         pool,
                         tick,
-                        self.seed,
+                        seed,
                         metric,
                     )
                     for top in [c for c in ranked if math.isfinite(c.rank)][:STARTS]

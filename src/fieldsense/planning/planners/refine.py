@@ -80,7 +80,8 @@ keep within ``CACHE_BYTES``): a move is scored from the last cached one before i
 CACHE_BYTES = 256 * 2**20
 """At most this much memory for the cached posteriors of the current path."""
 SEED = 0
-"""The moves' random seed: the refined plan is a function of the problem alone."""
+"""The moves' random seed by default (the horizon planner passes ``[planner] refine_seed``,
+also 0 by default); the Monte Carlo draws of :class:`MeanRMSE` always use it."""
 KEEP = 1e-7
 """Under a spectral prior of known mean, moves are scored in the directions of the weights
 that carry all but this share of the prior's mean variance over the scored cells."""
