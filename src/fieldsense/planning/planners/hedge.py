@@ -94,7 +94,7 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
-from fieldsense.planning.planners.refine import MeanRMSE, refine
+from fieldsense.planning.planners.refine import DRAWS, MeanRMSE, refine
 
 SCREEN = 8
 """Splices are screened on every ``SCREEN``-th reading (noise variance / ``SCREEN``)..."""
@@ -283,14 +283,15 @@ class HedgePlanner:
         if chosen.mean is not None:
             curve, best = chosen.mean, means_best(cands)
             what = "mean RMSE over fields"
+            how = f"; by Monte Carlo over {DRAWS} draws"
         else:
             curve, best = chosen.curve, rivals_best(cands)
-            what = "expected RMSE"
+            what, how = "expected RMSE", ""
         worst = float(times[1 + int(np.argmax(curve[1:] / best[1:]))])
         note = (
             f"flies {spoken(chosen.label)}: {what} at most {chosen.rank:.3f} x the best of "
             f"greedy MI, entropy and the grid at every decision time (worst at {worst:g} s; "
-            f"{curve[-1]:.3f} degC at the end, the best of them {best[-1]:.3f})"
+            f"{curve[-1]:.3f} degC at the end, the best of them {best[-1]:.3f}{how})"
         )
         return replace(chosen.plan, planner=self.name, note=note)
 
@@ -427,7 +428,9 @@ def _refined(
     if metric is not None and mean_best is not None:
         mean_sq, mean = metric.curves(top.plan)
         target = mean_best * mean_sq / mean
-    out = refine(problem, expected, times, target, top.plan, rounds, pool, lambda: tick(0, 0), seed)
+    out = refine(
+        problem, expected, times, target, top.plan, rounds, pool, lambda: tick(0, 0), seed, metric
+    )
     curve = expected.curve(out.plan, times, problem.prior, 0.0)
     label = f"{top.label}, refined ({out.kept} of {rounds} rounds kept)"
     c = Candidate(out.plan, curve, label, worst_ratio(curve, best), refined=True)

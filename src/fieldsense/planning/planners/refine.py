@@ -127,11 +127,14 @@ def refine(
     pool: Executor,
     tick: Callable[[], None] | None = None,
     seed: int = SEED,
+    metric: MeanRMSE | None = None,
 ) -> Refined:
     """``plan`` after ``iterations`` rounds of ``BATCH`` moves drawn from ``seed`` (module
     docstring), scored by ``scorer`` against the rivals' best ``best`` (degC, at ``times``,
-    s); ``tick()`` after each round."""
-    search = _Search(problem, scorer, times, best)
+    s); ``tick()`` after each round. ``metric``: one built for the same problem, scorer and
+    times, whose scored directions are then not computed again."""
+    shared = None if metric is None else metric.search
+    search = _Search(problem, scorer, times, best, shared)
     path = search.flown(plan.path[:, :2], plan.planner)
     cache, curve = search.states(path)
     current = first = search.objective(curve)
@@ -165,12 +168,27 @@ def refine(
 class _Search:
     """The refinement's problem: how a path is flown, screened and scored."""
 
-    def __init__(self, problem: Problem, scorer: Scorer, times: Array, best: Array) -> None:
+    def __init__(
+        self,
+        problem: Problem,
+        scorer: Scorer,
+        times: Array,
+        best: Array,
+        shared: _Search | None = None,
+    ) -> None:
+        """``shared``: a search of the same problem, scorer and times, whose scored
+        directions and footprint template are taken (they cost ``O(M^3)``) instead of being
+        computed again."""
         self.problem, self.times, self.best = problem, times, best
+        self.root: _Weights | _Exact
+        self.template: _Template | None
+        self.every: int
+        if shared is not None:
+            self.root, self.template, self.every = shared.root, shared.template, shared.every
+            return
         prior = problem.prior
         # the scored directions need the weights' covariance and a known mean level
         known = isinstance(prior, SpectralPosterior) and prior.mean_std == 0
-        self.root: _Weights | _Exact
         if known and scorer.gram is not None:
             assert isinstance(prior, SpectralPosterior)
             self.root = _Weights.prior(prior, scorer.gram, int(scorer.mask.sum()))
@@ -537,9 +555,11 @@ class MeanRMSE:
     of chi-squares weighted by the eigenvalues of ``diag(lam)^1/2 S diag(lam)^1/2`` (plus
     the dropped directions' share), so ``E[RMSE]`` is the mean of its root over ``DRAWS``
     draws of ``k`` chi-squares, drawn once (seeded): every plan and time is evaluated on the
-    same draws, so their ratios are far more precise than each mean (whose relative
-    standard error is about 2e-3 at 4,000 draws). ``E[RMSE]`` is smaller than ``sqrt(E[MSE])``
-    by Jensen's gap, by a different amount for each plan; the study measures ``E[RMSE]``.
+    same draws, so their ratios are far more precise than each mean: each mean's relative
+    standard error is about 5e-3 at 4,000 draws, while ``benchmarks/hedge_jensen.py``'s
+    independent 20,000 draws reproduce the flown plans' worst ratios on the defaults to
+    1e-4. ``E[RMSE]`` is smaller than ``sqrt(E[MSE])`` by Jensen's gap, by a different
+    amount for each plan; the study measures ``E[RMSE]``.
     """
 
     def __init__(self, search: _Search) -> None:
@@ -549,6 +569,7 @@ class MeanRMSE:
         self.search, self.root = search, root
         draws = np.random.default_rng(SEED).standard_normal((DRAWS, len(root.sigma)))
         self.chi2 = draws**2
+        self._done: dict[int, tuple[Plan, tuple[Array, Array]]] = {}
 
     @classmethod
     def of(cls, problem: Problem, scorer: Scorer, times: Array) -> MeanRMSE | None:
@@ -558,7 +579,16 @@ class MeanRMSE:
         return cls(search) if isinstance(search.root, _Weights) else None
 
     def curves(self, plan: Plan) -> tuple[Array, Array]:
-        """``sqrt(E[MSE])`` and ``E[RMSE]`` (degC) of ``plan`` at each decision time."""
+        """``sqrt(E[MSE])`` and ``E[RMSE]`` (degC) of ``plan`` at each decision time (each
+        plan object's once: the planner asks again for the starts it refines)."""
+        done = self._done.get(id(plan))
+        if done is not None and done[0] is plan:
+            return done[1]
+        out = self._curves(plan)
+        self._done[id(plan)] = (plan, out)  # the plan is kept, so its id is not reused
+        return out
+
+    def _curves(self, plan: Plan) -> tuple[Array, Array]:
         search, root = self.search, self.root
         t = plan.sample_times(search.problem.rate)
         r: _Screened
