@@ -17,6 +17,7 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from scipy.linalg import blas, lapack
@@ -26,7 +27,12 @@ from fieldsense._typing import Array
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
 from fieldsense.gp.fields import GridSampler
-from fieldsense.gp.prior import area_from_config, make_prior, model_from_config
+from fieldsense.gp.prior import (
+    area_from_config,
+    make_prior,
+    model_from_config,
+    prior_from_config,
+)
 from fieldsense.gp.spectral import SpectralPosterior, _triangular_inverse, flop_floor
 from fieldsense.sensing.readings import field_values, observe
 from fieldsense.sensing.sensors import PointSensor
@@ -97,6 +103,54 @@ def main() -> None:
         f"triangular inverse, M = {m}: by halves {1e3 * th:.1f} ms, one dtrtri {1e3 * tw:.1f} ms "
         f"({tw / th:.2f}x; medians of {args.repeats})"
     )
+    small_batches(args.repeats)
+
+
+def small_batches(repeats: int) -> None:
+    """The Woodbury step of a few readings on the planners' default basis (28 x 28 modes),
+    against the previous release's, written out here: the update formed as ``K B'``
+    (``K`` by ``solve``), subtracted and symmetrised, six passes over ``M x M`` memory.
+    Both take the same features and noise and return the covariance, the summary and the
+    means' steps; timed in turn on the same covariance."""
+    cfg = Config()
+    prior = prior_from_config(cfg)
+    assert isinstance(prior, SpectralPosterior)
+    lo, hi = cfg.area.flight_region
+    rng = np.random.default_rng(2)
+    m = prior.basis.size
+    a = rng.standard_normal((m, m))
+    sigma = np.asarray(np.linalg.inv(np.eye(m) + a @ a.T / m), dtype=np.float64)
+    post = replace(prior, sigma=sigma)
+    for k in (1, 4, 16, 64):
+        xy = rng.uniform(lo, hi, (k, 2))
+        readings = observe(PointSensor(cfg.sensor.noise_std), Poses.nadir(xy, 1.0))
+        h = prior.basis.features(readings.footprint)
+        r = np.full(k, cfg.sensor.noise_std**2)
+        e1 = np.ones(k)
+
+        def before(h: Array = h, r: Array = r, e1: Array = e1) -> object:
+            b = sigma @ h.T
+            s = h @ b
+            s[np.diag_indices_from(s)] += r
+            summary = post.summary.extend(s, None, e1, r)
+            kk = np.linalg.solve(s, b.T).T
+            out = sigma - kk @ b.T
+            return 0.5 * (out + out.T), summary, kk @ e1
+
+        def now(h: Array = h, r: Array = r, e1: Array = e1) -> object:
+            return post._woodbury(h, r, None, e1, False)
+
+        np.testing.assert_allclose(now()[0], before()[0], rtol=0, atol=1e-12)  # type: ignore[index]
+        ours, theirs = [], []
+        for _ in range(repeats):
+            ours.append(wall(now))
+            theirs.append(wall(before))
+        to, tb = statistics.median(ours), statistics.median(theirs)
+        print(
+            f"Woodbury step, {k} readings, M = {m}: {1e3 * to:.2f} ms, the previous "
+            f"release's {1e3 * tb:.2f} ms ({tb / to:.2f}x; medians of {repeats}; equal to "
+            f"1e-12)"
+        )
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from fieldsense.planning.planners.hedge import (
     decision_times,
     means_best,
     spoken,
+    trial_rounds,
     worst_ratio,
 )
 from fieldsense.planning.planners.horizon import HorizonPlanner
@@ -344,9 +345,13 @@ def test_the_refined_candidates_are_the_best_others_after_local_search(
     times = decision_times(RELAYED.platform.budget_s, RELAYED.platform.decision_period_s)
     best = np.min([c.curve for c in cands if c.label in ("mi", "entropy", "grid")], axis=0)
     by_label = [sorted(cs, key=lambda c: c.label) for cs in (refined, tops)]
+    # every start for the trial's rounds, then one of them (the search's leader) to the end
+    trial = trial_rounds(rounds, STARTS)
+    assert 0 < trial < rounds
+    ran = sorted(int(c.label.rsplit(" of ", 1)[1].split()[0]) for c in refined)
+    assert ran == [trial] * (STARTS - 1) + [rounds]
     for r, top in zip(*by_label, strict=True):
         assert r.label.startswith(f"{top.label}, refined (")
-        assert r.label.endswith(f" of {rounds} rounds kept)")
         # its curve is exact: the plan's readings from the prior, and the dense oracle
         np.testing.assert_allclose(r.curve, expected.curve(r.plan, times, prob.prior, 0.0))
         np.testing.assert_allclose(r.curve, _dense_curve(RELAYED, r.plan, expected.mask), rtol=1e-4)

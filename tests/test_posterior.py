@@ -296,6 +296,37 @@ def test_large_batches_in_information_form_equal_small_ones() -> None:
     assert big.log_marginal_likelihood() == pytest.approx(small.log_marginal_likelihood(), rel=1e-9)
 
 
+def test_woodbury_steps_equal_the_information_form_definition() -> None:
+    """Small batches update the weights' covariance by one product into a copy of it
+    (``Sigma - C'C``, ``C = L^-1 H Sigma``). Oracle: the definition ``(I + H' R^-1 H)^-1``
+    for the covariance and ``Sigma H' R^-1 u`` for the means, by ``numpy.linalg.inv`` (to
+    1e-10); the gain ``K = Sigma H' S^-1`` of each batch from its own ``S``; and the
+    covariance symmetric to rounding (1e-13)."""
+    from fieldsense.gp.numerics import effective_noise
+
+    rng = np.random.default_rng(12)
+    readings = _ir_readings(rng, 60)
+    prior = make_prior(MODEL, LOWER, UPPER, mean=30.0, mean_std=0.0, method="spectral")
+    assert isinstance(prior, SpectralPosterior)
+    post = prior
+    for s in range(0, 60, 7):  # batches of 7: Woodbury (< M / 4 readings)
+        before = post
+        post, gain = post.condition_with_gain(readings[s : s + 7])
+        h = prior.basis.features(readings[s : s + 7].footprint)
+        r = effective_noise(readings.noise_var[s : s + 7], MODEL.nugget, prior.noise_floor())
+        S = h @ before.sigma @ h.T + np.diag(r)
+        np.testing.assert_allclose(gain.K, before.sigma @ h.T @ np.linalg.inv(S), atol=1e-10)
+    h = prior.basis.features(readings.footprint)
+    r = effective_noise(readings.noise_var, MODEL.nugget, prior.noise_floor())
+    want = np.linalg.inv(np.eye(prior.basis.size) + h.T @ (h / r[:, None]))
+    np.testing.assert_allclose(post.sigma, want, rtol=0, atol=1e-10)
+    assert np.max(np.abs(post.sigma - post.sigma.T)) <= 1e-13
+    assert readings.values is not None
+    u = readings.values - 30.0
+    np.testing.assert_allclose(post.mu, want @ h.T @ (u / r), rtol=0, atol=1e-9 * np.max(np.abs(u)))
+    np.testing.assert_allclose(post.m1, want @ h.T @ (1.0 / r), rtol=0, atol=1e-9)
+
+
 def test_sampling_matrix_is_bilinear_interpolation() -> None:
     """Oracle: scipy's RegularGridInterpolator (linear), clamped at the outer centres, then
     the quadrature weights (Eq. 3 on a gridded field)."""

@@ -24,6 +24,7 @@ from fieldsense.planning.planners.refine import (
     KEEP,
     SCREEN,
     MeanRMSE,
+    Refinement,
     _Centres,
     _Exact,
     _flown,
@@ -228,6 +229,30 @@ def test_refinement_only_lowers_its_objective_and_keeps_the_start() -> None:
     scorer = _Search(prob, expected, times, best)
     _, final = scorer.states(out.plan)
     assert out.end == pytest.approx(scorer.objective(final), rel=1e-12)
+
+
+def test_a_refinement_run_in_parts_is_the_refinement_run_at_once() -> None:
+    """Rounds run in several calls draw the same moves (one generator), and a new curve to
+    beat rescores the current path against it."""
+    prob, expected, search, times = _search()
+    start = GreedyPlanner("mi").plan(prob)
+    _, curve = search.states(search.flown(start.path[:, :2], "mi"))
+    best = curve * 0.97
+    best[0] = curve[0]
+    with ThreadPoolExecutor(2) as pool:
+        whole = refine(prob, expected, times, best, start, 40, pool)
+        parts = Refinement(prob, expected, times, best, start, pool)
+        parts.run(15)
+        parts.run(25)
+        assert parts.rounds == 40
+        np.testing.assert_array_equal(parts.result().plan.path, whole.plan.path)
+        assert parts.result().end == whole.end
+        other = best * 1.01
+        parts.retarget(other)
+        _, final = _Search(prob, expected, times, other).states(parts.result().plan)
+        want = _Search(prob, expected, times, other).objective(final)
+        assert parts.current == pytest.approx(want, rel=1e-12)
+        assert parts.current < whole.end  # 1 % more room: a lower objective
 
 
 def test_mean_rmse_over_fields_matches_fields_drawn_from_a_dense_posterior() -> None:

@@ -97,13 +97,16 @@ class Summary:
         """The summary after a batch with conditional covariance ``S`` and innovations;
         ``r`` are the batch's noise variances, which bound the pivots from below (a
         refusal suggests ``fix``)."""
-        L = cholesky(S, r, "solver", fix)
+        return self.extend_factored(cholesky(S, r, "solver", fix), e_u, e_1)
+
+    def extend_factored(self, L: Array, e_u: Array | None, e_1: Array) -> Summary:
+        """:meth:`extend` from the checked lower Cholesky factor ``L`` of ``S``."""
         z1 = solve_triangular(L, e_1, lower=True, check_finite=False)
         logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
         if e_u is None:
-            return self.add(S.shape[0], logdet, None, None, float(z1 @ z1))
+            return self.add(L.shape[0], logdet, None, None, float(z1 @ z1))
         zu = solve_triangular(L, e_u, lower=True, check_finite=False)
-        return self.add(S.shape[0], logdet, float(zu @ zu), float(z1 @ zu), float(z1 @ z1))
+        return self.add(L.shape[0], logdet, float(zu @ zu), float(z1 @ zu), float(z1 @ z1))
 
     def add(self, n: int, logdet: float, uu: float | None, u1: float | None, oo: float) -> Summary:
         """The summary after a batch of ``n`` readings with the given increments."""

@@ -38,6 +38,7 @@ from fieldsense.gp.numerics import (
     SPECTRAL_FLOOR,
     NumericalError,
     check_weight_variances,
+    cholesky,
     effective_noise,
     floor_note,
     spectral_reason,
@@ -477,27 +478,50 @@ class SpectralPosterior(Posterior):
             eu = None
             if u is not None:
                 eu = u - H @ self.mu if self.mu.any() else u
-            sigma, summary, out = self._woodbury(H, r, eu, e1)
-            m1 = self.m1 + out.K @ e1  # the Kalman steps of the means
-            mu = self.mu + out.K @ eu if eu is not None else self.mu
+            sigma, summary, step1, stepu, out = self._woodbury(H, r, eu, e1, gain)
+            m1 = self.m1 + step1  # the Kalman steps of the means
+            mu = self.mu + stepu if eu is not None else self.mu
         else:
             sigma, summary, mu, m1 = self._information(readings.footprint, r, u)
         check_weight_variances(np.diag(sigma), "spectral solver")
         return replace(self, summary=summary, sigma=sigma, mu=mu, m1=m1), out
 
     def _woodbury(
-        self, H: Array, r: Array, eu: Array | None, e1: Array
-    ) -> tuple[Array, Summary, Gain]:
-        """Small batches: ``Sigma - K B'``, ``B = Sigma H'``, ``K = B S^-1``,
-        ``S = H Sigma H' + R``."""
-        B = self.sigma @ H.T
-        S = H @ B
+        self, H: Array, r: Array, eu: Array | None, e1: Array, gain: bool
+    ) -> tuple[Array, Summary, Array, Array, Gain | None]:
+        """Small batches: ``Sigma - C' C`` with ``C = L^-1 B``, ``B = H Sigma`` and ``L`` the
+        Cholesky factor of ``S = H Sigma H' + R``; returns ``Sigma'``, the summary, the
+        means' Kalman steps ``K e1`` and ``K eu`` (``K = C' L^-1``, empty without values)
+        and, if ``gain``, the batch's :class:`Gain`.
+
+        The update is one matrix product written into a copy of ``Sigma`` (``dgemm``,
+        ``beta = 1``; ``Sigma`` read column-major, which for a symmetric matrix is a plain
+        copy): two passes over ``M x M`` memory, where forming ``K B'``, subtracting and
+        symmetrising took six (1.7-3.3x faster for 64 to 1 readings at ``M = 784``,
+        ``benchmarks/bench_spectral.py``). Entries ``(i, j)`` and ``(j, i)`` are the same
+        sum of the same products, equal to rounding (BLAS' edge kernels may add them in
+        another order: at most 1e-16 of the largest entry, measured for ``M`` up to 1,500),
+        and every reader of ``Sigma`` takes one triangle (Cholesky, ``eigh``) or a product
+        with it. The transpose of BLAS' column-major result is returned: row-major, as
+        ``Sigma`` was.
+        """
+        B = H @ self.sigma  # (k, M): Sigma is symmetric
+        S = B @ H.T
         S[np.diag_indices_from(S)] += r
-        summary = self.summary.extend(S, eu, e1, r, SPECTRAL_FIX)
-        K = np.asarray(np.linalg.solve(S, B.T).T, dtype=np.float64)
-        sigma = self.sigma - K @ B.T
-        z1 = np.asarray(np.linalg.solve(S, e1), dtype=np.float64)
-        return 0.5 * (sigma + sigma.T), summary, Gain(H, K, z1)
+        L = cholesky(S, r, "solver", SPECTRAL_FIX)
+        summary = self.summary.extend_factored(L, eu, e1)
+        C = solve_triangular(L, B, lower=True, check_finite=False)  # (k, M)
+        sigma = blas.dgemm(-1.0, C, C, beta=1.0, c=self.sigma.T, trans_a=1, overwrite_c=0).T
+        w1 = solve_triangular(L, e1, lower=True, check_finite=False)
+        step1 = C.T @ w1
+        stepu = np.zeros(0)
+        if eu is not None:
+            stepu = C.T @ solve_triangular(L, eu, lower=True, check_finite=False)
+        if not gain:
+            return sigma, summary, step1, stepu, None
+        K = solve_triangular(L, C, lower=True, trans="T", check_finite=False).T  # B' S^-1
+        z1 = solve_triangular(L, w1, lower=True, trans="T", check_finite=False)  # S^-1 e1
+        return sigma, summary, step1, stepu, Gain(H, np.ascontiguousarray(K), z1)
 
     def _information(
         self, fp: Footprint, r: Array, u: Array | None

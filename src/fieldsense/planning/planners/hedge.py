@@ -16,9 +16,11 @@ the grid planner's lawnmower over the bounding box of the scored cells whose pos
 variance at ``T`` still exceeds a fraction ``f`` (``FRACTIONS``) of the prior's largest
 there (``f = 0``: the whole scored region), on the densest lattice the remaining budget
 allows: a budget-aware coverage of what is left. The ``STARTS`` best candidates are then
-refined (:mod:`.refine`: a local search on their waypoints), and of all candidates it flies
-the one with the smallest worst ratio to the rivals' best (under the study's metric where
-there is one, below),
+refined (:mod:`.refine`: a local search on their waypoints): each for ``TRIAL`` of the
+``[planner] refine`` rounds, then only the one whose search objective is lowest for the
+rest (the others are kept as they stand). Of all candidates it flies the one with the
+smallest worst ratio to the rivals' best (under the study's metric where there is one,
+below),
 
     score = max_{t > 0} e(t) / b(t)                                  (1: never behind),
 
@@ -70,7 +72,9 @@ than ``e(t) = sqrt(E[MSE])`` by Jensen's gap, by a different amount for each pla
 exact candidate is therefore also scored by its ``E[RMSE]`` curve (``Candidate.mean``;
 :class:`.refine.MeanRMSE`: a Monte Carlo mean over ``refine.DRAWS`` common draws, in the
 scored directions) against the rivals' pointwise best ``E[RMSE]``, and that score
-(``mean_score``) is what is minimised (``Candidate.rank``), the refinement included; the
+(``mean_score``) is what is minimised (``Candidate.rank``), the refinement included (it
+holds its screened ``e(t)`` below the rivals' best ``E[RMSE]`` divided by the path's own
+Jensen factor, which is measured again every ``RETARGET`` rounds as the path moves); the
 generation (the splices' screening, the relays' pruning) still uses ``e(t)``. Other priors
 rank by ``score``.
 """
@@ -94,7 +98,7 @@ from fieldsense.planning.planners.base import Plan, Planner, Problem
 from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.grid import GridPlanner
 from fieldsense.planning.planners.horizon import HorizonPlanner
-from fieldsense.planning.planners.refine import DRAWS, MeanRMSE, refine
+from fieldsense.planning.planners.refine import DRAWS, MeanRMSE, Refinement
 
 SCREEN = 8
 """Splices are screened on every ``SCREEN``-th reading (noise variance / ``SCREEN``)..."""
@@ -128,9 +132,18 @@ by the smallest mean ratio to the rivals' best over the flight: the plan most ah
 average. Smaller differences decide nothing: the study's 200 fields resolve a few tenths of
 a per cent at best, and the criterion is a Monte Carlo mean (``refine.DRAWS``)."""
 STARTS = 2
-"""The best candidates refined (:mod:`.refine`), each with ``[planner] refine`` rounds: the
-search's outcome depends on where it starts (a greedy path is a discontinuous function of
-its criterion), and the second best often refines to the better plan."""
+"""The best candidates refined (:mod:`.refine`): the search's outcome depends on where it
+starts (a greedy path is a discontinuous function of its criterion), and the second best
+often refines to the better plan."""
+RETARGET = 100
+"""Rounds after which the refinement that goes on measures its path's Jensen factor again
+(:func:`_search`); a path refined for hundreds of rounds is no longer its start. Aiming all
+the rounds at the start's factor left the 20-node default's flown mean-RMSE score at
+1.003 / 1.015 / 1.014 for the seeds 0 / 1 / 2; re-measured (and with ``refine.MARGIN``),
+1.0002 / 1.0030 / 1.0039 (``benchmarks/hedge_relays.py --seeds 0,1,2``)."""
+TRIAL = 1 / 3
+"""Share of the ``[planner] refine`` rounds for which every start is refined; then only the
+one whose search objective is lowest goes on, to the full count."""
 
 
 @dataclass
@@ -322,7 +335,7 @@ class HedgePlanner:
         total += sum(len(times) - 1 - int(np.searchsorted(times, t1 - 1e-9)) for t1, _ in relays)
         rounds = problem.planner.refine if self.refine is None else self.refine
         seed = problem.planner.refine_seed if self.seed is None else self.seed
-        total += STARTS * rounds
+        total += (STARTS - 1) * trial_rounds(rounds, STARTS) + rounds
         count = [0]
         lock = threading.Lock()
 
@@ -380,20 +393,28 @@ class HedgePlanner:
             refined = []
             if rounds > 0:
                 ranked = sorted(generated, key=lambda c: c.rank)
+                tops = [c for c in ranked if math.isfinite(c.rank)][:STARTS]
+                bests = (best, mean_best)
+                jobs = [
+                    _search(problem, expected, times, bests, top, pool, tick, seed, metric)
+                    for top in tops
+                ]
+                # every start for the trial's rounds; then the one furthest ahead for the rest
+                trial = trial_rounds(rounds, len(jobs))
+                for job in jobs:
+                    job.run(trial)
+                lead = min(jobs, key=lambda j: j.current)
+                for job in jobs:
+                    if job is not lead:
+                        job.release()
+                for ran in range(trial, rounds, RETARGET):
+                    if metric is not None and mean_best is not None:
+                        mean_sq, mean = metric.curves(lead.result().plan)
+                        lead.retarget(mean_best * mean_sq / mean)
+                    lead.run(min(RETARGET, rounds - ran))
                 refined = [
-                    _refined(
-                        problem,
-                        expected,
-                        times,
-                        (best, mean_best),
-                        top,
-                        rounds,
-                        pool,
-                        tick,
-                        seed,
-                        metric,
-                    )
-                    for top in [c for c in ranked if math.isfinite(c.rank)][:STARTS]
+                    _refined(problem, expected, times, bests, top, job, metric)
+                    for top, job in zip(tops, jobs, strict=True)
                 ]
         if progress is not None:
             progress(total, total)
@@ -405,34 +426,53 @@ class HedgePlanner:
         return [chosen] + [c for c in ranked if c is not chosen]
 
 
+def trial_rounds(rounds: int, starts: int) -> int:
+    """The rounds every one of ``starts`` refined starts gets before only the one furthest
+    ahead goes on (``TRIAL`` of ``rounds``; all of them for a single start)."""
+    return rounds if starts <= 1 else math.ceil(TRIAL * rounds)
+
+
+def _search(
+    problem: Problem,
+    expected: Expected,
+    times: Array,
+    bests: tuple[Array, Array | None],
+    top: Candidate,
+    pool: ThreadPoolExecutor,
+    tick: Progress,
+    seed: int,
+    metric: MeanRMSE | None,
+) -> Refinement:
+    """The refinement of ``top`` (:class:`.refine.Refinement`, moves drawn from ``seed``).
+    ``bests``: the rivals' pointwise best expected RMSE and ``E[RMSE]`` (degC; the latter
+    ``None`` without ``metric``). With ``metric`` the search aims at the rivals' best
+    ``E[RMSE]``: its screened expected RMSE ``e(t)`` is held below ``mean_best(t) / g(t)``,
+    ``g = E[RMSE] / sqrt(E[MSE])`` the Jensen factor of ``top``'s own path (a move changes
+    it little), so that its objective reads as a mean-RMSE rank, comparable across starts."""
+    best, mean_best = bests
+    target = best
+    if metric is not None and mean_best is not None:
+        mean_sq, mean = metric.curves(top.plan)
+        target = mean_best * mean_sq / mean
+    return Refinement(
+        problem, expected, times, target, top.plan, pool, lambda: tick(0, 0), seed, metric
+    )
+
+
 def _refined(
     problem: Problem,
     expected: Expected,
     times: Array,
     bests: tuple[Array, Array | None],
     top: Candidate,
-    rounds: int,
-    pool: ThreadPoolExecutor,
-    tick: Progress,
-    seed: int,
+    run: Refinement,
     metric: MeanRMSE | None,
 ) -> Candidate:
-    """``top`` after ``rounds`` rounds of :func:`.refine.refine` (moves drawn from ``seed``),
-    scored exactly. ``bests``: the rivals' pointwise best expected RMSE and ``E[RMSE]``
-    (degC; the latter ``None`` without ``metric``). With ``metric`` the search aims at the
-    rivals' best ``E[RMSE]``: its screened expected RMSE ``e(t)`` is held below ``mean_best(t)
-    / g(t)``, ``g = E[RMSE] / sqrt(E[MSE])`` the Jensen factor of ``top``'s own path (a move
-    changes it little)."""
+    """``top`` refined by ``run``, scored exactly (``bests`` as for :func:`_search`)."""
     best, mean_best = bests
-    target = best
-    if metric is not None and mean_best is not None:
-        mean_sq, mean = metric.curves(top.plan)
-        target = mean_best * mean_sq / mean
-    out = refine(
-        problem, expected, times, target, top.plan, rounds, pool, lambda: tick(0, 0), seed, metric
-    )
+    out = run.result()
     curve = expected.curve(out.plan, times, problem.prior, 0.0)
-    label = f"{top.label}, refined ({out.kept} of {rounds} rounds kept)"
+    label = f"{top.label}, refined ({out.kept} of {run.rounds} rounds kept)"
     c = Candidate(out.plan, curve, label, worst_ratio(curve, best), refined=True)
     if metric is not None and mean_best is not None:
         c.mean = metric.curves(out.plan)[1]

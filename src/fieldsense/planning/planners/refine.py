@@ -20,8 +20,11 @@ best candidates are refined directly, each by a seeded local search on its waypo
    never raise the posterior variance): speed, budget and region hold by construction.
 3. ``BATCH`` moves are drawn and evaluated (in the planner's threads; the batch does not
    depend on their number, so neither does the plan); the best is kept if it lowers the
-   objective ``J = max_t r(t) + EXCESS mean_t max(r(t) - 1, 0)``, ``r = e / b``: the score,
-   with the mean excess over the rivals' best to break its plateaus.
+   objective ``J = max_t r(t) + EXCESS mean_t max(r(t) - (1 - MARGIN), 0)``, ``r = e / b``:
+   the score, plus the mean excess over ``1 - MARGIN`` of the rivals' best, which breaks the
+   score's plateaus and buys a margin at the times where the plan is only level (the
+   study's paired test over 200 fields calls a time level in expectation behind at 2 SE by
+   chance, 2.3 % of the time; its standard error is 0.15-2.3 % of the best rival's RMSE).
 
 Moves are scored on every ``SCREEN``-th reading with the noise variance divided by
 ``SCREEN`` (as the splices are screened), from the current path's posterior cached before
@@ -73,7 +76,12 @@ BATCH = 2
 WINDOW = 10
 """Largest half-width of a move, in decision periods."""
 EXCESS = 0.05
-"""Weight of the mean excess over the rivals' best in the objective."""
+"""Weight of the mean excess over ``1 - MARGIN`` of the rivals' best in the objective."""
+MARGIN = 0.01
+"""The objective's mean excess counts from ``1 - MARGIN`` of the rivals' best: a level time
+costs, a time 1 % ahead does not. On the defaults 0.01 and 0.02 gave the same plans; 0
+left the 20-node study behind at 2 of the 120 s (at 22 s, against entropy, where the
+plan's mean RMSE was its worst ratio, 1.003), 0.01 never behind."""
 CACHE_EVERY = 1
 """The current path's posterior is cached every this many decisions (or more sparsely, to
 keep within ``CACHE_BYTES``): a move is scored from the last cached one before it."""
@@ -133,36 +141,77 @@ def refine(
     docstring), scored by ``scorer`` against the rivals' best ``best`` (degC, at ``times``,
     s); ``tick()`` after each round. ``metric``: one built for the same problem, scorer and
     times, whose scored directions are then not computed again."""
-    shared = None if metric is None else metric.search
-    search = _Search(problem, scorer, times, best, shared)
-    path = search.flown(plan.path[:, :2], plan.planner)
-    cache, curve = search.states(path)
-    current = first = search.objective(curve)
-    kept = 0
-    rng = np.random.default_rng(seed)
-    step = problem.platform.speed * problem.platform.decision_period_s
-    for _ in range(iterations):
-        worst = float(times[1 + int(np.argmax(curve[1:] / best[1:]))])
-        moves = [
-            (
-                rng.uniform(0.0, worst),
-                rng.uniform(1.0, WINDOW) * problem.platform.decision_period_s,
-                rng.normal(0.0, step, 2),
-            )
-            for _ in range(BATCH)
-        ]
-        tried = partial(search.bent, path, cache, curve, current)
-        results = [r for r in pool.map(tried, moves) if r is not None]
-        if results:
-            value, bent, k0 = min(results, key=lambda r: r[0])
-            if value < current - 1e-12:
-                path = bent
-                cache, curve = search.states(path, (k0, cache, curve))
-                current = search.objective(curve)
-                kept += 1
-        if tick is not None:
-            tick()
-    return Refined(path, first, current, kept)
+    search = Refinement(problem, scorer, times, best, plan, pool, tick, seed, metric)
+    search.run(iterations)
+    return search.result()
+
+
+class Refinement:
+    """A refinement in progress (:func:`refine`): :meth:`run` adds rounds. The moves are
+    drawn from one generator, so rounds run in several calls are the rounds of one call."""
+
+    def __init__(
+        self,
+        problem: Problem,
+        scorer: Scorer,
+        times: Array,
+        best: Array,
+        plan: Plan,
+        pool: Executor,
+        tick: Callable[[], None] | None = None,
+        seed: int = SEED,
+        metric: MeanRMSE | None = None,
+    ) -> None:
+        shared = None if metric is None else metric.search
+        self.search = _Search(problem, scorer, times, best, shared)
+        self.pool, self.tick = pool, tick
+        self.path = self.search.flown(plan.path[:, :2], plan.planner)
+        self.cache, self.curve = self.search.states(self.path)
+        self.current = self.first = self.search.objective(self.curve)
+        self.kept = self.rounds = 0
+        self.rng = np.random.default_rng(seed)
+
+    def run(self, rounds: int) -> None:
+        """``rounds`` more rounds."""
+        search, rng = self.search, self.rng
+        p = search.problem.platform
+        times, best = search.times, search.best
+        step = p.speed * p.decision_period_s
+        for _ in range(rounds):
+            worst = float(times[1 + int(np.argmax(self.curve[1:] / best[1:]))])
+            moves = [
+                (
+                    rng.uniform(0.0, worst),
+                    rng.uniform(1.0, WINDOW) * p.decision_period_s,
+                    rng.normal(0.0, step, 2),
+                )
+                for _ in range(BATCH)
+            ]
+            tried = partial(search.bent, self.path, self.cache, self.curve, self.current)
+            results = [r for r in self.pool.map(tried, moves) if r is not None]
+            if results:
+                value, bent, k0 = min(results, key=lambda r: r[0])
+                if value < self.current - 1e-12:
+                    self.path = bent
+                    self.cache, self.curve = search.states(bent, (k0, self.cache, self.curve))
+                    self.current = search.objective(self.curve)
+                    self.kept += 1
+            self.rounds += 1
+            if self.tick is not None:
+                self.tick()
+
+    def retarget(self, best: Array) -> None:
+        """Scores the rounds to come against ``best`` (degC, at the decision times)."""
+        self.search.best = best
+        self.current = self.search.objective(self.curve)
+
+    def release(self) -> None:
+        """Frees the current path's cached posteriors: no more rounds will be run."""
+        self.cache = {}
+
+    def result(self) -> Refined:
+        """The path so far."""
+        return Refined(self.path, self.first, self.current, self.kept)
 
 
 class _Search:
@@ -239,7 +288,7 @@ class _Search:
 
     def objective(self, curve: Array) -> float:
         r = curve[1:] / self.best[1:]
-        return float(np.max(r) + EXCESS * np.mean(np.maximum(r - 1.0, 0.0)))
+        return float(np.max(r) + EXCESS * np.mean(np.maximum(r - (1.0 - MARGIN), 0.0)))
 
     def bent(
         self, path: Plan, cache: dict[int, _State], curve: Array, limit: float, move: Move
@@ -598,13 +647,19 @@ class MeanRMSE:
         else:
             r = plan.readings(search.problem.sensor, search.problem.rate)[1]
         ends = np.searchsorted(t, search.times[1:] + 1e-9)
-        mean_sq, mean = [], []
-        for post in [root, *root.walk(r, ends)]:
-            lam = np.sqrt(post.d.lam)
-            ev = np.clip(np.linalg.eigvalsh(lam[:, None] * post.sigma * lam[None, :]), 0.0, None)
-            mean_sq.append(math.sqrt(float(ev.sum()) + post.d.tail))
-            mean.append(float(np.mean(np.sqrt(self.chi2 @ ev + post.d.tail))))
-        return np.array(mean_sq), np.array(mean)
+        lam = np.sqrt(root.d.lam)
+        # the weighted chi-squares' weights at every time, then every time's draws in one
+        # product (one pass over the draws, not one per time)
+        ev = np.column_stack(
+            [
+                np.clip(np.linalg.eigvalsh(lam[:, None] * post.sigma * lam[None, :]), 0.0, None)
+                for post in [root, *root.walk(r, ends)]
+            ]
+        )
+        tail = root.d.tail
+        mean_sq = np.sqrt(ev.sum(axis=0) + tail)
+        mean = np.mean(np.sqrt(self.chi2 @ ev + tail), axis=0)
+        return np.asarray(mean_sq, dtype=np.float64), np.asarray(mean, dtype=np.float64)
 
 
 def _flown(
