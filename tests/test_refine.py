@@ -21,7 +21,9 @@ from fieldsense.planning.planners.greedy import GreedyPlanner
 from fieldsense.planning.planners.hedge import Expected, decision_times
 from fieldsense.planning.planners.refine import (
     DRAWS,
+    EXCESS,
     KEEP,
+    MARGIN,
     SCREEN,
     MeanRMSE,
     Refinement,
@@ -229,6 +231,21 @@ def test_refinement_only_lowers_its_objective_and_keeps_the_start() -> None:
     scorer = _Search(prob, expected, times, best)
     _, final = scorer.states(out.plan)
     assert out.end == pytest.approx(scorer.objective(final), rel=1e-12)
+
+
+def test_the_objective_charges_the_times_within_the_margin() -> None:
+    """``J = max r + EXCESS mean max(r - (1 - MARGIN), 0)`` from its definition: a time
+    level with the rivals' best costs, one more than ``MARGIN`` ahead does not."""
+    prob, expected, _, times = _search()
+    best = np.linspace(1.0, 2.0, len(times))
+    search = _Search(prob, expected, times, best)
+    r = np.full(len(times) - 1, 0.9)
+    r[3], r[7] = 1.0, 1.02  # one time level, one 2 % behind
+    curve = np.concatenate([[best[0]], r * best[1:]])
+    n = len(r)
+    want = 1.02 + EXCESS * (MARGIN + (0.02 + MARGIN)) / n
+    assert search.objective(curve) == pytest.approx(want, rel=1e-12)
+    assert 0 < MARGIN < 0.1
 
 
 def test_a_refinement_run_in_parts_is_the_refinement_run_at_once() -> None:
