@@ -80,8 +80,8 @@ EXCESS = 0.05
 MARGIN = 0.01
 """The objective's mean excess counts from ``1 - MARGIN`` of the rivals' best: a level time
 costs, a time 1 % ahead does not. On the defaults 0.01 and 0.02 gave the same plans; 0
-left the 20-node study behind at 2 of the 120 s (at 22 s, against entropy, where the
-plan's mean RMSE was its worst ratio, 1.003), 0.01 never behind."""
+left the 20-node study (default seed) behind at 2 of the 120 s, at 22 s against entropy,
+where that plan's mean-RMSE ratio was its worst, 1.003; with 0.01 it is never behind."""
 CACHE_EVERY = 1
 """The current path's posterior is cached every this many decisions (or more sparsely, to
 keep within ``CACHE_BYTES``): a move is scored from the last cached one before it."""
