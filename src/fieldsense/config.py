@@ -242,8 +242,9 @@ class PlannerConfig:
     refine: int = _key(
         600,
         "",
-        "rounds of local search on each of the horizon planner's two best candidates "
-        "against the rivals' best (two moves a round; 0: none)",
+        "rounds of local search on the horizon planner's best candidates against the "
+        "rivals' best: a third of them on each of the two, the rest on the one ahead "
+        "(two moves a round; 0: none)",
         "int",
         "in [0, 100000]",
         lambda v: 0 <= v <= 100_000,

@@ -256,8 +256,9 @@ class HedgePlanner:
     """The first this many of ``RELAYS`` are candidates (``None``: the problem's
     ``[planner] relays``); none without receding-horizon MI (horizon 1)."""
     refine: int | None = None
-    """Rounds of local search on the best candidate (:mod:`.refine`; ``None``: the
-    problem's ``[planner] refine``; 0: none)."""
+    """Rounds of local search on the best candidates (:mod:`.refine`; ``TRIAL`` of them on
+    each of ``STARTS``, the rest on the one ahead; ``None``: the problem's ``[planner]
+    refine``; 0: none)."""
     seed: int | None = None
     """The refinement's random seed (``None``: the problem's ``[planner] refine_seed``; the
     plan is a function of the problem and this)."""
