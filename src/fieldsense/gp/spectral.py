@@ -500,8 +500,8 @@ class SpectralPosterior(Posterior):
         symmetrising took six (1.7-3.3x faster for 64 to 1 readings at ``M = 784``,
         ``benchmarks/bench_spectral.py``). Entries ``(i, j)`` and ``(j, i)`` are the same
         sum of the same products, equal to rounding (BLAS' edge kernels may add them in
-        another order: at most 1e-16 of the largest entry, measured for ``M`` up to 1,500),
-        and every reader of ``Sigma`` takes one triangle (Cholesky, ``eigh``) or a product
+        another order; ``tests/test_posterior.py`` holds the asymmetry within 1e-13), and
+        every reader of ``Sigma`` takes one triangle (Cholesky, ``eigh``) or a product
         with it. The transpose of BLAS' column-major result is returned: row-major, as
         ``Sigma`` was.
         """

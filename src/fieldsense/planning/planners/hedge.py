@@ -409,9 +409,7 @@ class HedgePlanner:
                     if job is not lead:
                         job.release()
                 for ran in range(trial, rounds, RETARGET):
-                    if metric is not None and mean_best is not None:
-                        mean_sq, mean = metric.curves(lead.result().plan)
-                        lead.retarget(mean_best * mean_sq / mean)
+                    lead.retarget(_aim(best, mean_best, metric, lead.result().plan))
                     lead.run(min(RETARGET, rounds - ran))
                 refined = [
                     _refined(problem, expected, times, bests, top, job, metric)
@@ -450,14 +448,20 @@ def _search(
     ``E[RMSE]``: its screened expected RMSE ``e(t)`` is held below ``mean_best(t) / g(t)``,
     ``g = E[RMSE] / sqrt(E[MSE])`` the Jensen factor of ``top``'s own path (a move changes
     it little), so that its objective reads as a mean-RMSE rank, comparable across starts."""
-    best, mean_best = bests
-    target = best
-    if metric is not None and mean_best is not None:
-        mean_sq, mean = metric.curves(top.plan)
-        target = mean_best * mean_sq / mean
+    target = _aim(*bests, metric, top.plan)
     return Refinement(
         problem, expected, times, target, top.plan, pool, lambda: tick(0, 0), seed, metric
     )
+
+
+def _aim(best: Array, mean_best: Array | None, metric: MeanRMSE | None, plan: Plan) -> Array:
+    """The curve a refinement of ``plan`` holds its screened expected RMSE below: the
+    rivals' best ``E[RMSE]`` over ``plan``'s Jensen factor ``E[RMSE] / sqrt(E[MSE])``, or
+    the rivals' best expected RMSE ``best`` without ``metric`` (degC)."""
+    if metric is None or mean_best is None:
+        return best
+    mean_sq, mean = metric.curves(plan)
+    return np.asarray(mean_best * mean_sq / mean, dtype=np.float64)
 
 
 def _refined(

@@ -79,9 +79,10 @@ EXCESS = 0.05
 """Weight of the mean excess over ``1 - MARGIN`` of the rivals' best in the objective."""
 MARGIN = 0.01
 """The objective's mean excess counts from ``1 - MARGIN`` of the rivals' best: a level time
-costs, a time 1 % ahead does not. On the defaults 0.01 and 0.02 gave the same plans; 0
-left the 20-node study (default seed) behind at 2 of the 120 s, at 22 s against entropy,
-where that plan's mean-RMSE ratio was its worst, 1.003; with 0.01 it is never behind."""
+costs, a time 1 % ahead does not. Chosen on the default study (scratch runs with this
+constant changed, not a repository benchmark): 0.01 and 0.02 gave the same plans; 0 left
+the 20-node study (default seed) behind at 2 of the 120 s, at 22 s against entropy, where
+that plan's mean-RMSE ratio was its worst, 1.003; with 0.01 it is never behind."""
 CACHE_EVERY = 1
 """The current path's posterior is cached every this many decisions (or more sparsely, to
 keep within ``CACHE_BYTES``): a move is scored from the last cached one before it."""
