@@ -2,6 +2,11 @@
 
 Run: ``.venv/bin/python benchmarks/bench_spectral.py [--repeats N] [--threads T]``.
 
+Then the Woodbury step of a few readings against the previous release's, and (section
+"threads") how the library calls the planners make in their threads scale from one thread
+to two: scipy's and numpy's wrappers against :mod:`fieldsense.gp.nogil`'s, the same
+routines with the interpreter's lock released.
+
 The floor is the work no implementation of the information-form update can skip
 (:func:`fieldsense.gp.spectral.flop_floor`: the rank-``N`` update ``N M^2``, one Cholesky
 ``M^3 / 3``, the inverse from it ``2 M^3 / 3``; plus the std map's largest separable
@@ -16,8 +21,10 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 from scipy.linalg import blas, lapack
@@ -26,6 +33,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 from fieldsense._typing import Array
 from fieldsense.config import Config
 from fieldsense.geometry.poses import Poses
+from fieldsense.gp import nogil
 from fieldsense.gp.fields import GridSampler
 from fieldsense.gp.prior import (
     area_from_config,
@@ -104,6 +112,7 @@ def main() -> None:
         f"({tw / th:.2f}x; medians of {args.repeats})"
     )
     small_batches(args.repeats)
+    threads(args.repeats)
 
 
 def small_batches(repeats: int) -> None:
@@ -151,6 +160,63 @@ def small_batches(repeats: int) -> None:
             f"release's {1e3 * tb:.2f} ms ({tb / to:.2f}x; medians of {repeats}; equal to "
             f"1e-12)"
         )
+
+
+def _call(fn: Callable[[], object]) -> object:
+    return fn()
+
+
+def _each(mapper: Callable[..., Iterable[object]], batch: list[Callable[[], object]]) -> object:
+    """Every call of ``batch``, through ``mapper`` (``map``, or a pool's)."""
+    return list(mapper(_call, batch))
+
+
+def threads(repeats: int) -> None:
+    """Calls the planners make from their threads, ``CALLS`` of them in one thread and then
+    shared by two: the Woodbury step's triangular solve (31 readings, ``M = 784``) and the
+    mean RMSE's eigenvalues (297 x 297, the default scored directions), scipy's or numpy's
+    wrapper against :mod:`fieldsense.gp.nogil` (the same routine, the same numbers: both
+    are checked equal here to the bit). Two threads can at best halve the time."""
+    from scipy.linalg import solve_triangular
+
+    rng = np.random.default_rng(3)
+    calls = 64
+    b = rng.standard_normal((31, 784))
+    s = rng.standard_normal((31, 62))
+    low = np.linalg.cholesky(s @ s.T / 62 + np.eye(31))
+    a = rng.standard_normal((297, 600))
+    sym = a @ a.T / 600
+
+    cases: list[tuple[str, Callable[[], object], Callable[[], object]]] = [
+        (
+            "triangular solve, 31 x 31 factor, 784 right-hand sides",
+            lambda: solve_triangular(low, b, lower=True, check_finite=False),
+            lambda: nogil.solve_triangular(low, b, lower=True),
+        ),
+        (
+            "eigenvalues, 297 x 297",
+            lambda: np.linalg.eigvalsh(sym),
+            lambda: nogil.eigvalsh(sym),
+        ),
+    ]
+    with threadpool_limits(1), ThreadPoolExecutor(2) as pool:
+        for name, theirs, ours in cases:
+            assert np.array_equal(np.asarray(theirs()), np.asarray(ours()))
+            line = []
+            for who, fn in (("wrapper", theirs), ("nogil", ours)):
+                one, two = [], []
+                batch = [fn] * calls
+                for _ in range(repeats):
+                    one.append(wall(partial(_each, map, batch)))
+                    two.append(wall(partial(_each, pool.map, batch)))
+                t1, t2 = statistics.median(one), statistics.median(two)
+                line.append(
+                    f"{who} {1e3 * t1 / calls:.2f} -> {1e3 * t2 / calls:.2f} ms ({t1 / t2:.2f}x)"
+                )
+            print(
+                f"threads, {name}: one thread -> two, per call: {'; '.join(line)} "
+                f"(BLAS 1 thread; medians of {repeats}; equal to the bit)"
+            )
 
 
 if __name__ == "__main__":

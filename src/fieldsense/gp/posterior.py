@@ -38,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
+from fieldsense.gp import nogil
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     FIX,
@@ -101,11 +101,11 @@ class Summary:
 
     def extend_factored(self, L: Array, e_u: Array | None, e_1: Array) -> Summary:
         """:meth:`extend` from the checked lower Cholesky factor ``L`` of ``S``."""
-        z1 = solve_triangular(L, e_1, lower=True, check_finite=False)
+        z1 = nogil.solve_triangular(L, e_1, lower=True)
         logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
         if e_u is None:
             return self.add(L.shape[0], logdet, None, None, float(z1 @ z1))
-        zu = solve_triangular(L, e_u, lower=True, check_finite=False)
+        zu = nogil.solve_triangular(L, e_u, lower=True)
         return self.add(L.shape[0], logdet, float(zu @ zu), float(z1 @ zu), float(z1 @ z1))
 
     def add(self, n: int, logdet: float, uu: float | None, u1: float | None, oo: float) -> Summary:

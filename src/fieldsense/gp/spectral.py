@@ -31,6 +31,7 @@ from scipy.linalg import blas, lapack, solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.area import Area
+from fieldsense.gp import nogil
 from fieldsense.gp.covariance import CovarianceModel
 from fieldsense.gp.numerics import (
     JITTER,
@@ -510,17 +511,19 @@ class SpectralPosterior(Posterior):
         S[np.diag_indices_from(S)] += r
         L = cholesky(S, r, "solver", SPECTRAL_FIX)
         summary = self.summary.extend_factored(L, eu, e1)
-        C = solve_triangular(L, B, lower=True, check_finite=False)  # (k, M)
-        sigma = blas.dgemm(-1.0, C, C, beta=1.0, c=self.sigma.T, trans_a=1, overwrite_c=0).T
-        w1 = solve_triangular(L, e1, lower=True, check_finite=False)
+        # the solves and the product through :mod:`.nogil`: scipy's own routines, with
+        # the interpreter's lock released (the planners condition in threads)
+        C = nogil.solve_triangular(L, B, lower=True)  # (k, M)
+        sigma = nogil.minus_gram(C, self.sigma)
+        w1 = nogil.solve_triangular(L, e1, lower=True)
         step1 = C.T @ w1
         stepu = np.zeros(0)
         if eu is not None:
-            stepu = C.T @ solve_triangular(L, eu, lower=True, check_finite=False)
+            stepu = C.T @ nogil.solve_triangular(L, eu, lower=True)
         if not gain:
             return sigma, summary, step1, stepu, None
-        K = solve_triangular(L, C, lower=True, trans="T", check_finite=False).T  # B' S^-1
-        z1 = solve_triangular(L, w1, lower=True, trans="T", check_finite=False)  # S^-1 e1
+        K = nogil.solve_triangular(L, C, lower=True, trans=True).T  # B' S^-1
+        z1 = nogil.solve_triangular(L, w1, lower=True, trans=True)  # S^-1 e1
         return sigma, summary, step1, stepu, Gain(H, np.ascontiguousarray(K), z1)
 
     def _information(

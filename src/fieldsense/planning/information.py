@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
+from fieldsense.gp import nogil
 from fieldsense.gp.numerics import effective_noise
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
@@ -153,7 +153,7 @@ def conditional_variance_without(
         pos = np.searchsorted(union, idx)
         gap = -cov_r[np.ix_(pos, pos)]
         gap.flat[:: pos.size + 1] += noise[pos] / w
-        z = solve_triangular(np.linalg.cholesky(gap), c_all[y, pos], lower=True)
+        z = nogil.solve_triangular(np.linalg.cholesky(gap), c_all[y, pos], lower=True)
         out[y] += float(z @ z)
     return out
 

@@ -84,7 +84,7 @@ from __future__ import annotations
 import math
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, replace
 
@@ -360,6 +360,8 @@ class HedgePlanner:
             order = [2, 0, 1] if len(greedy) > 2 else [0, 1]
             futures = {i: pool.submit(rival, greedy[i][1]) for i in order}
             gridded = pool.submit(grid)
+            # the study's metric, E[RMSE] over fields (its scored directions cost O(M^3))
+            measure = pool.submit(MeanRMSE.of, problem, expected, times)
             results = [futures[i].result() for i in range(len(greedy))]
             rivals = [
                 Candidate(plan, np.array(rec.curve), label)
@@ -378,43 +380,57 @@ class HedgePlanner:
             relayed: list[Candidate] = []
             last = (HorizonPlanner(depth), f"receding MI (H = {depth})")
             mi = (results[0][0], records[0])
+            # E[RMSE] of every exact candidate, queued behind the first relays so that it
+            # fills the threads a relay leaves idle
+            metric = measure.result()
+            means: list[tuple[Candidate, Future[tuple[Array, Array]]]] = []
             for r in range(0, len(relays), RELAY_ROUND):
 
                 def run(t12: tuple[float, float], limit: float = bound) -> Candidate | None:
                     t1, t2 = t12
                     return _relay(problem, expected, times, best, limit, mi, t1, t2, last, tick)
 
-                done = [c for c in pool.map(run, relays[r : r + RELAY_ROUND]) if c is not None]
+                running = pool.map(run, relays[r : r + RELAY_ROUND])
+                if r == 0 and metric is not None:
+                    means += _measured(metric, rivals + splices, pool)
+                done = [c for c in running if c is not None]
                 relayed += done
                 bound = min([bound] + [c.score for c in done])
-            # the study's metric, E[RMSE] over fields, for every exact candidate
-            metric = MeanRMSE.of(problem, expected, times)
             generated = rivals + splices + relayed
-            mean_best = None if metric is None else _means(metric, generated, pool)
+            mean_best = None
+            if metric is not None:
+                # the relays' (and the rivals' and splices', where no relay queued them)
+                means += _measured(metric, relayed if relays else generated, pool)
+                mean_best = _means(means)
             refined = []
             if rounds > 0:
                 ranked = sorted(generated, key=lambda c: c.rank)
                 tops = [c for c in ranked if math.isfinite(c.rank)][:STARTS]
                 bests = (best, mean_best)
-                jobs = [
-                    _search(problem, expected, times, bests, top, pool, tick, seed, metric)
-                    for top in tops
-                ]
-                # every start for the trial's rounds; then the one furthest ahead for the rest
-                trial = trial_rounds(rounds, len(jobs))
-                for job in jobs:
+                trial = trial_rounds(rounds, len(tops))
+
+                def tried(top: Candidate) -> Refinement:
+                    job = _search(problem, expected, times, bests, top, pool, tick, seed, metric)
                     job.run(trial)
+                    return job
+
+                # every start for the trial's rounds, side by side (each drives its own moves
+                # through the pool, so neither waits on the other's serial steps); then the
+                # one furthest ahead for the rest
+                with ThreadPoolExecutor(len(tops)) as drivers:
+                    jobs = list(drivers.map(tried, tops))
                 lead = min(jobs, key=lambda j: j.current)
                 for job in jobs:
                     if job is not lead:
                         job.release()
                 for ran in range(trial, rounds, RETARGET):
-                    lead.retarget(_aim(best, mean_best, metric, lead.result().plan))
+                    lead.retarget(_aim(best, mean_best, metric, lead.result().plan, pool))
                     lead.run(min(RETARGET, rounds - ran))
-                refined = [
-                    _refined(problem, expected, times, bests, top, job, metric)
-                    for top, job in zip(tops, jobs, strict=True)
-                ]
+
+                def scored(top_job: tuple[Candidate, Refinement]) -> Candidate:
+                    return _refined(problem, expected, times, bests, *top_job, metric)
+
+                refined = list(pool.map(scored, zip(tops, jobs, strict=True)))
         if progress is not None:
             progress(total, total)
         ranked = sorted(generated + refined, key=lambda c: c.rank)  # stable
@@ -454,13 +470,20 @@ def _search(
     )
 
 
-def _aim(best: Array, mean_best: Array | None, metric: MeanRMSE | None, plan: Plan) -> Array:
+def _aim(
+    best: Array,
+    mean_best: Array | None,
+    metric: MeanRMSE | None,
+    plan: Plan,
+    pool: ThreadPoolExecutor | None = None,
+) -> Array:
     """The curve a refinement of ``plan`` holds its screened expected RMSE below: the
     rivals' best ``E[RMSE]`` over ``plan``'s Jensen factor ``E[RMSE] / sqrt(E[MSE])``, or
-    the rivals' best expected RMSE ``best`` without ``metric`` (degC)."""
+    the rivals' best expected RMSE ``best`` without ``metric`` (degC); ``pool``: threads
+    for the metric, when the caller is not one of their tasks."""
     if metric is None or mean_best is None:
         return best
-    mean_sq, mean = metric.curves(plan)
+    mean_sq, mean = metric.curves(plan, pool)
     return np.asarray(mean_best * mean_sq / mean, dtype=np.float64)
 
 
@@ -485,12 +508,21 @@ def _refined(
     return c
 
 
-def _means(metric: MeanRMSE, cands: list[Candidate], pool: ThreadPoolExecutor) -> Array:
-    """Sets ``mean`` and ``mean_score`` of every exact candidate of finite score (in
-    ``pool``) and returns the rivals' pointwise best ``E[RMSE]`` (degC)."""
+def _measured(
+    metric: MeanRMSE, cands: list[Candidate], pool: ThreadPoolExecutor
+) -> list[tuple[Candidate, Future[tuple[Array, Array]]]]:
+    """Every exact candidate of finite score among ``cands``, with its metric's curves
+    (:meth:`.refine.MeanRMSE.curves`) under way in ``pool``."""
     exact = [c for c in cands if c.exact and math.isfinite(c.score)]
-    for c, (_, mean) in zip(exact, pool.map(metric.curves, [c.plan for c in exact]), strict=True):
-        c.mean = mean
+    return [(c, pool.submit(metric.curves, c.plan)) for c in exact]
+
+
+def _means(measured: list[tuple[Candidate, Future[tuple[Array, Array]]]]) -> Array:
+    """Sets ``mean`` and ``mean_score`` of the candidates of ``measured`` (:func:`_measured`)
+    and returns the rivals' pointwise best ``E[RMSE]`` (degC)."""
+    for c, curves in measured:
+        c.mean = curves.result()[1]
+    exact = [c for c, _ in measured]
     mean_best = means_best(exact)
     for c in exact:
         assert c.mean is not None

@@ -50,6 +50,7 @@ by passing, as the curve to beat, that best divided by the start's Jensen factor
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor
@@ -59,10 +60,10 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import solve_triangular
 
 from fieldsense._typing import Array
 from fieldsense.geometry.poses import NADIR, Poses
+from fieldsense.gp import nogil
 from fieldsense.gp.numerics import effective_noise
 from fieldsense.gp.posterior import Posterior
 from fieldsense.gp.spectral import SpectralBasis, SpectralPosterior
@@ -567,7 +568,7 @@ def _updates(b: Array, h: Array, noise: Array) -> Array:
         return np.zeros((len(b), 0))
     c = h @ b
     c[np.diag_indices_from(c)] += noise
-    return np.asarray(solve_triangular(np.linalg.cholesky(c), b.T, lower=True).T)
+    return np.asarray(nogil.solve_triangular(np.linalg.cholesky(c), b.T, lower=True).T)
 
 
 def _low_rank(post: _Weights, r: _Screened, ends: NDArray[np.intp]) -> Iterator[float]:
@@ -628,17 +629,19 @@ class MeanRMSE:
         search = _Search(problem, scorer, times, np.ones(len(times)))
         return cls(search) if isinstance(search.root, _Weights) else None
 
-    def curves(self, plan: Plan) -> tuple[Array, Array]:
+    def curves(self, plan: Plan, pool: Executor | None = None) -> tuple[Array, Array]:
         """``sqrt(E[MSE])`` and ``E[RMSE]`` (degC) of ``plan`` at each decision time (each
-        plan object's once: the planner asks again for the starts it refines)."""
+        plan object's once: the planner asks again for the starts it refines). ``pool``:
+        threads for the eigenvalues, each time's taken as its posterior comes (the same
+        numbers); not one of whose tasks this call is part of."""
         done = self._done.get(id(plan))
         if done is not None and done[0] is plan:
             return done[1]
-        out = self._curves(plan)
+        out = self._curves(plan, pool)
         self._done[id(plan)] = (plan, out)  # the plan is kept, so its id is not reused
         return out
 
-    def _curves(self, plan: Plan) -> tuple[Array, Array]:
+    def _curves(self, plan: Plan, pool: Executor | None) -> tuple[Array, Array]:
         search, root = self.search, self.root
         t = plan.sample_times(search.problem.rate)
         r: _Screened
@@ -649,14 +652,16 @@ class MeanRMSE:
             r = plan.readings(search.problem.sensor, search.problem.rate)[1]
         ends = np.searchsorted(t, search.times[1:] + 1e-9)
         lam = np.sqrt(root.d.lam)
-        # the weighted chi-squares' weights at every time, then every time's draws in one
-        # product (one pass over the draws, not one per time)
-        ev = np.column_stack(
-            [
-                np.clip(np.linalg.eigvalsh(lam[:, None] * post.sigma * lam[None, :]), 0.0, None)
-                for post in [root, *root.walk(r, ends)]
-            ]
-        )
+
+        def weights(post: _Weights) -> Array:
+            return np.clip(nogil.eigvalsh(lam[:, None] * post.sigma * lam[None, :]), 0, None)
+
+        # the weighted chi-squares' weights at every time (in ``pool`` while the walk goes
+        # on), then every time's draws in one product (one pass over the draws, not one
+        # per time)
+        posts = itertools.chain([root], root.walk(r, ends))
+        each = map(weights, posts) if pool is None else pool.map(weights, posts)
+        ev = np.column_stack(list(each))
         tail = root.d.tail
         mean_sq = np.sqrt(ev.sum(axis=0) + tail)
         mean = np.mean(np.sqrt(self.chi2 @ ev + tail), axis=0)
