@@ -362,18 +362,30 @@ class HedgePlanner:
             gridded = pool.submit(grid)
             # the study's metric, E[RMSE] over fields (its scored directions cost O(M^3))
             measure = pool.submit(MeanRMSE.of, problem, expected, times)
-            results = [futures[i].result() for i in range(len(greedy))]
+            results = [futures[i].result() for i in (0, 1)]  # greedy MI and entropy
             rivals = [
                 Candidate(plan, np.array(rec.curve), label)
-                for (label, _), (plan, rec) in zip(greedy, results, strict=True)
+                for (label, _), (plan, rec) in zip(greedy[:2], results, strict=True)
             ]
-            records = [rec for _, rec in results]
-            rivals.insert(2, gridded.result())
+            rivals.append(gridded.result())
             best = rivals_best(rivals)
+
+            def screen(b: int, base: Candidate) -> Future[list[Candidate]]:
+                args = (problem, expected, times, best, base, b, results[b][1], switches)
+                return pool.submit(_screened, *args)
+
+            # the splices of greedy MI and entropy are screened while receding MI is planned
+            screening = [screen(b, rivals[b]) for b in (0, 1)]
+            if len(greedy) > 2:
+                results.append(futures[2].result())
+                plan, rec = results[2]
+                rivals.append(Candidate(plan, np.array(rec.curve), greedy[2][0]))
+                screening.append(screen(2, rivals[3]))
+            bases = [c for c in rivals if c.label != "grid"]
+            records = [rec for _, rec in results]
             for c in rivals:
                 c.score = worst_ratio(c.curve, best)
-            bases = [c for c in rivals if c.label != "grid"]
-            splices = _splices(problem, expected, times, best, bases, records, switches, pool)
+            splices = _confirmed(expected, times, best, bases, records, screening, pool)
             # relays in rounds of RELAY_ROUND, each abandoned once behind the best score so
             # far (rounds, not threads, set that bound: the plan is the thread count's)
             bound = min(c.score for c in rivals + splices)
@@ -674,37 +686,48 @@ def _blas_pinned() -> AbstractContextManager[object]:
     return limits
 
 
-def _splices(
+def _screened(
     problem: Problem,
+    expected: Expected,
+    times: Array,
+    best: Array,
+    base: Candidate,
+    b: int,
+    rec: _Recorder,
+    switches: tuple[float, ...],
+) -> list[Candidate]:
+    """Every splice of ``base`` (the ``b``-th base, planned with ``rec``) at each of
+    ``switches`` (s), screened against the rivals' best ``best``."""
+    out = []
+    for s in (s for s in switches if s in rec.states):
+        post = rec.states[s]
+        k = int(np.searchsorted(times, s + 1e-9))
+        for f in FRACTIONS:
+            plan = splice(problem, base.plan, s, post, f, expected.mask)
+            if plan is None:
+                continue
+            at = np.unique(np.append(times[k::SCREEN_EVERY], times[-1]))
+            rest = expected.curve(plan, at, post, s, SCREEN)
+            curve = np.concatenate([base.curve[:k], rest])
+            best_at = np.concatenate([best[:k], best[np.searchsorted(times, at)]])
+            label = f"{base.label} to {s:g} s, then cover f = {f:g}"
+            score = worst_ratio(curve, best_at)
+            out.append(Candidate(plan, curve, label, score, b, s, False))
+    return out
+
+
+def _confirmed(
     expected: Expected,
     times: Array,
     best: Array,
     bases: list[Candidate],
     records: list[_Recorder],
-    switches: tuple[float, ...],
+    screening: list[Future[list[Candidate]]],
     pool: ThreadPoolExecutor,
 ) -> list[Candidate]:
-    """Every splice of ``bases`` at each of ``switches`` (s; screened, a base per task in
-    ``pool``), and the ``CONFIRM`` best evaluated exactly (the others' scores are then set
-    to infinity: they are never flown)."""
-
-    def screened(b: int) -> list[Candidate]:
-        base, rec, out = bases[b], records[b], []
-        for s in (s for s in switches if s in rec.states):
-            post = rec.states[s]
-            k = int(np.searchsorted(times, s + 1e-9))
-            for f in FRACTIONS:
-                plan = splice(problem, base.plan, s, post, f, expected.mask)
-                if plan is None:
-                    continue
-                at = np.unique(np.append(times[k::SCREEN_EVERY], times[-1]))
-                rest = expected.curve(plan, at, post, s, SCREEN)
-                curve = np.concatenate([base.curve[:k], rest])
-                best_at = np.concatenate([best[:k], best[np.searchsorted(times, at)]])
-                label = f"{base.label} to {s:g} s, then cover f = {f:g}"
-                score = worst_ratio(curve, best_at)
-                out.append(Candidate(plan, curve, label, score, b, s, False))
-        return out
+    """The splices of ``bases`` (:func:`_screened`, under way in ``screening``, a base per
+    task), with the ``CONFIRM`` best evaluated exactly (the others' scores are then set to
+    infinity: they are never flown)."""
 
     def confirm(c: Candidate) -> None:
         assert c.base is not None
@@ -715,7 +738,7 @@ def _splices(
         c.curve = np.concatenate([bases[c.base].curve[:k], rest])
         c.score, c.exact = worst_ratio(c.curve, best), True
 
-    out = [c for cs in pool.map(screened, range(len(bases))) for c in cs]
+    out = [c for job in screening for c in job.result()]
     list(pool.map(confirm, sorted(out, key=lambda c: c.score)[:CONFIRM]))
     for c in out:
         if not c.exact:

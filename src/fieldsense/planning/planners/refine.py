@@ -53,7 +53,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Iterator
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Protocol
@@ -174,30 +174,52 @@ class Refinement:
         self.rng = np.random.default_rng(seed)
 
     def run(self, rounds: int) -> None:
-        """``rounds`` more rounds."""
+        """``rounds`` more rounds.
+
+        Most rounds keep nothing (50 of 600 on the 20-node default), so while a round's
+        moves are scored, the next round's are scored too, from the same path, in the same
+        pool: they are the moves that round draws if this one keeps nothing, and are
+        dropped if it keeps one. The rounds are those of one move batch after another:
+        every draw is made in the same order (a move's centre is ``worst`` times a uniform
+        draw, its half-width and shift are drawn as they are, so the next round's draws
+        do not depend on this round's outcome), and a round's moves are scored from the
+        same path, whichever round scored them.
+        """
         search, rng = self.search, self.rng
         p = search.problem.platform
-        times, best = search.times, search.best
+        times = search.times
         step = p.speed * p.decision_period_s
-        for _ in range(rounds):
-            worst = float(times[1 + int(np.argmax(self.curve[1:] / best[1:]))])
-            moves = [
-                (
-                    rng.uniform(0.0, worst),
-                    rng.uniform(1.0, WINDOW) * p.decision_period_s,
-                    rng.normal(0.0, step, 2),
-                )
-                for _ in range(BATCH)
-            ]
+        # every round's draws, in the order the rounds take them: the centre's uniform
+        # (scaled by the round's worst time), the half-width's, the shift's normals
+        draws = [
+            [(rng.random(), rng.random(), rng.standard_normal(2)) for _ in range(BATCH)]
+            for _ in range(rounds)
+        ]
+
+        def scored(i: int) -> list[Future[tuple[float, Plan, int] | None]]:
+            """Round ``i``'s moves, scored from the current path (under way)."""
+            worst = float(times[1 + int(np.argmax(self.curve[1:] / search.best[1:]))])
             tried = partial(search.bent, self.path, self.cache, self.curve, self.current)
-            results = [r for r in self.pool.map(tried, moves) if r is not None]
+            moves = [
+                (0.0 + worst * u, (1.0 + (WINDOW - 1.0) * v) * p.decision_period_s, step * z)
+                for u, v, z in draws[i]
+            ]
+            return [self.pool.submit(tried, m) for m in moves]
+
+        ahead = scored(0) if rounds else []
+        for i in range(rounds):
+            now, ahead = ahead, (scored(i + 1) if i + 1 < rounds else [])
+            results = [r for r in (f.result() for f in now) if r is not None]
             if results:
                 value, bent, k0 = min(results, key=lambda r: r[0])
                 if value < self.current - 1e-12:
+                    for f in ahead:  # scored from the path before this move
+                        f.cancel()
                     self.path = bent
                     self.cache, self.curve = search.states(bent, (k0, self.cache, self.curve))
                     self.current = search.objective(self.curve)
                     self.kept += 1
+                    ahead = scored(i + 1) if i + 1 < rounds else []
             self.rounds += 1
             if self.tick is not None:
                 self.tick()
