@@ -54,9 +54,16 @@ The rivals are planned concurrently, and so are the splices of each base, in ``t
 threads (by default one per core, at most four) under the spectral solver, with one BLAS
 thread whatever the count (through threadpoolctl, where it is installed): each is
 deterministic and independent of the others, so the plan does not depend on the thread
-count, to the last bit (tested); the numerical work runs in BLAS and numpy, which release
-the interpreter's lock. Other solvers plan in one thread (their covariance tables grow as
-readings come).
+count, to the last bit (tested); the numerical work runs in BLAS, LAPACK and numpy with the
+interpreter's lock released (scipy's wrappers and ``numpy.linalg.eigvalsh`` hold it; the
+solves, products and eigenvalues go through :mod:`fieldsense.gp.nogil` instead, the same
+routines). Independent work is queued so that no thread waits while another could run:
+the metric's scored directions while the rivals are planned, the splices of greedy MI and
+entropy while receding MI still is, the candidates' mean RMSE behind the first relays, both
+starts' trial rounds side by side, each round's successor while the round is scored
+(:meth:`.refine.Refinement.run`), the lead's eigenvalues as its posteriors come, and the
+two refined plans' exact scores together. Other solvers plan in one thread (their
+covariance tables grow as readings come).
 
 Every candidate keeps the speed, budget and flight region: the rivals do, a splice's prefix
 is a rival's, and its continuation is the grid planner's from the prefix's end with the
@@ -429,7 +436,7 @@ class HedgePlanner:
                 # every start for the trial's rounds, side by side (each drives its own moves
                 # through the pool, so neither waits on the other's serial steps); then the
                 # one furthest ahead for the rest
-                with ThreadPoolExecutor(len(tops)) as drivers:
+                with ThreadPoolExecutor(max(1, len(tops))) as drivers:
                     jobs = list(drivers.map(tried, tops))
                 lead = min(jobs, key=lambda j: j.current)
                 for job in jobs:
