@@ -140,6 +140,8 @@ def eigvalsh(a: NDArray[Any]) -> Array:
         ints = iwork.ctypes.data_as(_PI)
         syevd(b"N", b"L", _i(n), _p(f), _i(n), _p(w), _p(work), _i(lwork), ints, _i(liwork),
               ctypes.byref(info))  # fmt: skip
+        if info.value < 0:  # pragma: no cover - the arguments are built here
+            raise ValueError(f"illegal value in argument {-info.value} of syevd")
 
     query, iquery = np.empty(1), np.empty(1, dtype=np.intc)
     call(query, -1, iquery, -1)  # the workspace's size, as numpy asks it
